@@ -1,0 +1,83 @@
+"""Command-line interface: a thin layer over the library.
+
+Exit codes: 0 success (flat and certified), 1 a negative result (not flat,
+not found in time, certificate failed), 2 bad input (with a message naming
+the file, the key and the fix; never a traceback).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from . import __version__
+from .errors import DerivationTimeout, FlatnrError
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flatnr",
+        description="Newton-Raphson tracking controllers: flat maps, NR laws, stability conditions, code.")
+    parser.add_argument("--version", action="version", version=f"flatnr {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    check = sub.add_parser("check", help="derive and certify the endogenous transformation of a model",
+                           description="Derive the flat outputs' orders, the reverse map x = phi(flag), "
+                                       "u = psi(flag), the dynamic extension, the singular set and a certificate. "
+                                       "Exit 0 when flat and certified, 1 when not flat (or not found in time), "
+                                       "2 for bad input.")
+    check.add_argument("model", help="model file (.toml)")
+    check.add_argument("--format", choices=("text", "json"), default="text")
+    check.add_argument("--timeout", type=_positive, default=60.0, help="time limit in seconds (default 60)")
+    check.add_argument("--points", type=int, default=1000, help="random points of the numeric certificate")
+    return parser
+
+
+def _check(args) -> int:
+    from .flatness import derive_transform
+    from .loader import load_model
+    from .summary import format_text, transform_dict
+
+    model = load_model(args.model)
+    if args.points < 1:
+        raise FlatnrError("--points must be at least 1")
+    transform = derive_transform(model, timeout=args.timeout, numeric_points=args.points)
+    if args.format == "json":
+        sys.stdout.write(json.dumps(transform_dict(transform), indent=2) + "\n")
+    else:
+        sys.stdout.write(format_text(transform))
+    ok = transform.flat and (transform.certificate is None or transform.certificate.ok)
+    return 0 if ok else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return {"check": _check}[args.command](args)
+    except DerivationTimeout as exc:
+        print(f"flatnr {args.command}: {exc}", file=sys.stderr)
+        return 1
+    except FlatnrError as exc:
+        print(f"flatnr {args.command}: error:\n{exc}" if "\n" in str(exc) else f"flatnr {args.command}: error: {exc}",
+              file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("flatnr: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

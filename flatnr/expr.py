@@ -1,0 +1,643 @@
+"""Safe parser for the expression strings of model files.
+
+Model files contain expressions such as ``"v*cos(theta)"``. They are parsed
+here by hand, never with ``eval``/``exec``/``compile``, ``sympy.sympify`` or
+``sympy.parse_expr``: sympy's parsers turn the text into Python code and
+evaluate it, so a model file could run ``__import__('os').system(...)`` or
+hang the process with ``2**10**10``. Instead a regular expression scans the
+text into tokens, a Pratt parser with an explicit nesting-depth counter builds
+the result directly from sympy constructors, and every size that sympy would
+evaluate eagerly (powers of numbers, literals) is checked before sympy sees it.
+"""
+from __future__ import annotations
+
+import difflib
+import keyword
+import math
+import re
+import sys
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Callable, Mapping, NamedTuple
+
+import sympy
+from sympy.logic.boolalg import Boolean
+
+from flatnr.errors import ExpressionError
+
+__all__ = ["RESERVED_NAMES", "FUNCTIONS", "parse_expression", "parse_condition", "identifier_problem"]
+
+MAX_LENGTH = 5000            # characters of expression text
+MAX_DEPTH = 64               # nested parentheses, calls, unary operators, `not` and power exponents
+MAX_DIGITS = 30              # digits in a literal's mantissa
+MAX_DECIMAL_EXPONENT = 300   # |e| in a literal such as 1e300
+MAX_EXPONENT = 64            # |n| in b**n when n is a number and b is not a rational number
+MAX_POWER_BITS = 1000        # estimated bits of numerator/denominator of a power of two rationals
+MAX_POWER_LOG10 = 300        # estimated |log10| of a power of two rationals
+MAX_RATIONAL_BITS = 3000     # bits of the denominator of any rational constant
+MAX_NAME_LENGTH = 64
+_FLOAT_MAX = sys.float_info.max
+_FLOAT_MAX_INT = int(_FLOAT_MAX)
+
+
+@dataclass(frozen=True)
+class Function:
+    """A function of the expression language.
+
+    Attributes
+    ----------
+    name, signature : str
+        Name and usage such as ``"atan2(y, x)"`` (for messages).
+    min_args, max_args : int, int or None
+        Allowed argument counts; ``max_args`` None means unlimited.
+    build : callable
+        Builds the sympy result from sympy arguments.
+    condition_args : frozenset of int
+        Indices of arguments that are conditions rather than expressions.
+    """
+
+    name: str
+    signature: str
+    min_args: int
+    max_args: int | None
+    build: Callable[..., sympy.Basic]
+    condition_args: frozenset[int] = frozenset()
+
+    def arity_problem(self, count: int) -> str | None:
+        """Return a message if ``count`` arguments are wrong, else None."""
+        if self.max_args is None:
+            ok, wanted = count >= self.min_args, f"at least {self.min_args}"
+        else:
+            ok, wanted = self.min_args <= count <= self.max_args, str(self.min_args)
+        noun = "argument" if wanted == "1" else "arguments"
+        return None if ok else f"{self.name} takes {wanted} {noun}, got {count} (usage: {self.signature})"
+
+
+def _min_max(cls: type, pick: Callable) -> Callable[..., sympy.Expr]:
+    """Return a Min/Max builder that skips sympy's quadratic simplification.
+
+    ``sympy.Max(a, b, c, ...)`` compares every pair of arguments through the
+    assumptions system (seconds for a few dozen symbols), so we only flatten,
+    drop duplicates and fold rational numbers, then build it unevaluated.
+    """
+    def build(*args: sympy.Expr) -> sympy.Expr:
+        flat = [p for a in args for p in (a.args if isinstance(a, cls) else (a,))]
+        rest = list(dict.fromkeys(a for a in flat if not a.is_Rational))
+        numbers = [a for a in flat if a.is_Rational]
+        rest += [pick(numbers)] if numbers else []
+        return rest[0] if len(rest) == 1 else cls(*rest, evaluate=False)
+    return build
+
+
+def _hypot(a: sympy.Expr, b: sympy.Expr) -> sympy.Expr:
+    """sqrt(a**2 + b**2), the squares size-checked like any power."""
+    return sympy.sqrt(sympy.Add(_power(a, sympy.Integer(2)), _power(b, sympy.Integer(2))))
+
+
+def _if_else(condition: Boolean, a: sympy.Expr, b: sympy.Expr) -> sympy.Expr:
+    """Piecewise((a, condition), (b, True)).
+
+    sympy rewrites a Piecewise condition that itself contains a Piecewise into
+    nested ITEs and simplifies them (exponential in the nesting), so refuse it.
+    """
+    if condition.has(sympy.Piecewise):
+        raise ExpressionError("if_else may not be used inside the condition of another if_else; "
+                              "use abs/min/max there or split the condition")
+    return sympy.Piecewise((a, condition), (b, True))
+
+
+_UNARY = {n: getattr(sympy, n) for n in ("sin", "cos", "tan", "asin", "acos", "atan", "sinh", "cosh",
+                                         "tanh", "exp", "log", "sqrt", "sign")} | {"abs": sympy.Abs}
+FUNCTIONS: Mapping[str, Function] = MappingProxyType({f.name: f for f in [
+    *(Function(n, f"{n}(x)", 1, 1, fn) for n, fn in _UNARY.items()),
+    Function("atan2", "atan2(y, x)", 2, 2, sympy.atan2),
+    Function("hypot", "hypot(a, b)", 2, 2, _hypot),
+    Function("min", "min(a, b, ...)", 2, None, _min_max(sympy.Min, min)),
+    Function("max", "max(a, b, ...)", 2, None, _min_max(sympy.Max, max)),
+    Function("if_else", "if_else(condition, a, b)", 3, 3, _if_else, frozenset({0})),
+]})
+CONSTANTS: Mapping[str, sympy.Expr] = MappingProxyType({"pi": sympy.pi})
+# Names sympy (its printers, sympify, S/N helpers) treats specially; not constants of the language.
+_SYMPY_SPECIAL = frozenset({"e", "E", "I", "oo", "nan", "inf", "zoo", "S", "N"})
+RESERVED_NAMES: frozenset[str] = frozenset(FUNCTIONS) | frozenset(CONSTANTS) | _SYMPY_SPECIAL
+
+_PYTHON_KEYWORDS = frozenset(keyword.kwlist) | frozenset(keyword.softkwlist) | {"match", "case", "type", "_"}
+_C_NAMES = frozenset("""
+    auto break case char const continue default do double else enum extern float for goto if inline int
+    long register restrict return short signed sizeof static struct switch typedef union unsigned void
+    volatile while _Bool _Complex _Imaginary _Alignas _Alignof _Atomic _Generic _Noreturn _Static_assert
+    _Thread_local NULL main bool true false assert errno EOF FILE stdin stdout stderr INFINITY NAN
+    HUGE_VAL M_PI M_E size_t
+""".split())
+
+
+def identifier_problem(name: str) -> str | None:
+    """Say why ``name`` cannot be declared in a model, or return None if it can.
+
+    Parameters
+    ----------
+    name : str
+        A proposed symbol name (state, input, parameter, ...).
+
+    Returns
+    -------
+    str or None
+        One sentence naming the problem and what to do, or None if allowed.
+    """
+    if not isinstance(name, str):
+        raise TypeError(f"name must be a str, got {type(name).__name__}")
+    bad = next((c for c in name if not (c.isascii() and (c.isalnum() or c == "_"))), None)
+    checks = [
+        (not name, "the name is empty; give the symbol a name such as 'x1'"),
+        (len(name) > MAX_NAME_LENGTH, f"'{name[:20]}...' is {len(name)} characters long "
+                                      f"(limit {MAX_NAME_LENGTH}); shorten it"),
+        (bad is not None, f"{name!r} contains {bad!r}; use only ASCII letters, digits and underscores"),
+        ("__" in name, f"'{name}' contains a double underscore, which is reserved; use single underscores"),
+        (not name[:1].isalpha(), f"'{name}' does not start with a letter; rename it to start with one"),
+        (name in _PYTHON_KEYWORDS, f"'{name}' is a Python keyword; rename it"),
+        (name in _C_NAMES, f"'{name}' is a C keyword or standard C name and would break generated code; "
+                           "rename it"),
+        (name in FUNCTIONS, f"'{name}' is a function of the expression language; rename it"),
+        (name in RESERVED_NAMES, f"'{name}' is a reserved constant name (sympy treats it specially); rename it"),
+        (re.search(r"_d[0-9]+\Z", name) is not None,
+         f"'{name}' ends in _d<digits>, which is reserved for derivative symbols; rename it"),
+    ]
+    return next((message for failed, message in checks if failed), None)
+
+
+# ---------------------------------------------------------------- tokenizer
+
+class _Token(NamedTuple):
+    kind: str          # "num", "name", "op", "bad" (carries a message) or "end"
+    text: str
+    pos: int
+    message: str = ""
+
+
+_TOKEN_RE = re.compile(r"""
+    (?P<space>[ \t\r\n]+)
+  | (?P<num>(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?)
+  | (?P<name>[A-Za-z_][A-Za-z0-9_]*)
+  | (?P<bad>==|!=|//|&&|\|\|)
+  | (?P<op>\*\*|<=|>=|[-+*/(),<>])
+""", re.VERBOSE)
+_WORD_RE = re.compile(r"[A-Za-z0-9_.]*")
+_ALLOWED = "allowed are numbers, names, + - * / **, < <= > >=, and, or, not, parentheses and commas"
+_REGION = "conditions describe operating regions, use < <= > >="
+_BAD_MESSAGES = {
+    "^": "use ** for powers, not '^'", ".": "'.' is not allowed here (no attribute access)",
+    "[": "indexing with '[' is not allowed", "]": "indexing with ']' is not allowed",
+    "{": "braces are not allowed", "}": "braces are not allowed",
+    '"': "string literals are not allowed", "'": "string literals are not allowed",
+    "@": "'@' is not an operator here; use * to multiply", ";": "';' is not allowed; write a single expression",
+    "=": "'=' (assignment) is not allowed in an expression",
+    "==": f"'==' is not allowed: {_REGION}", "!=": f"'!=' is not allowed: {_REGION}",
+    "!": "'!' is not allowed; use 'not'", "~": "use 'not' to negate a condition",
+    "&": "use 'and' to combine conditions", "&&": "use 'and' to combine conditions",
+    "|": "use 'or' to combine conditions", "||": "use 'or' to combine conditions",
+    "//": "'//' (floor division) is not supported; use /", "%": "'%' (modulo) is not supported",
+    "#": "comments are not allowed in expressions", ":": "':' is not allowed (no lambdas or slices)",
+}
+
+
+def _tokenize(text: str) -> list[_Token]:
+    """Split ``text`` into tokens; the first problem becomes a "bad" token, raised when reached."""
+    tokens: list[_Token] = []
+    pos = 0
+    while pos < len(text):
+        m = _TOKEN_RE.match(text, pos)
+        if m is None:
+            ch = text[pos]
+            message = _BAD_MESSAGES.get(ch, f"unexpected character {ch!r} (U+{ord(ch):04X}); {_ALLOWED}")
+            tokens.append(_Token("bad", ch, pos, message))
+            break
+        kind, pos = m.lastgroup, m.end()
+        if kind == "num" and _WORD_RE.match(text, pos).end() > pos:
+            word = m.group() + _WORD_RE.match(text, pos).group()
+            tokens.append(_Token("bad", word, m.start(),
+                                 f"malformed number '{word[:40]}' (put * between a number and a name)"))
+            break
+        if kind == "bad":
+            tokens.append(_Token("bad", m.group(), m.start(), _BAD_MESSAGES[m.group()]))
+            break
+        if kind != "space":
+            tokens.append(_Token(kind, m.group(), m.start()))
+    tokens.append(_Token("end", "", len(text)))
+    return tokens
+
+
+def _number(text: str) -> sympy.Rational:
+    """Exact value of a numeric literal (never a Float); ExpressionError if too long or large."""
+    mantissa, _, exp_text = text.lower().partition("e")
+    whole, _, frac = mantissa.partition(".")
+    if len(whole + frac) > MAX_DIGITS:
+        raise ExpressionError(f"number '{text[:40]}...' has more than {MAX_DIGITS} digits")
+    exp_digits = exp_text.lstrip("+-").lstrip("0")
+    if len(exp_digits) > 3 or (exp_digits and int(exp_digits) > MAX_DECIMAL_EXPONENT):
+        raise ExpressionError(f"number '{text[:40]}' has an exponent beyond +-{MAX_DECIMAL_EXPONENT}")
+    exponent = (int(exp_text) if exp_text else 0) - len(frac)
+    return sympy.Rational(int(whole + frac) * 10 ** max(exponent, 0), 10 ** max(-exponent, 0))
+
+
+# ---------------------------------------------------------------- size and value checks
+
+def _bits(r: sympy.Rational) -> float:
+    """log2 of the larger of |numerator| and denominator (0 for 0)."""
+    return max(math.log2(abs(r.p)) if r.p else 0.0, math.log2(r.q))
+
+
+def _check_number_power(base: sympy.Rational, exp: sympy.Rational) -> None:
+    """Reject base**exp of two rationals whose exact value would be huge, before sympy computes it."""
+    if base.p == 0 and exp.p < 0:
+        raise ExpressionError("division by zero (0 raised to a negative power)")
+    if base.p == 0 or (abs(base.p) == 1 and base.q == 1):
+        return
+    if abs(float(exp)) * _bits(base) > MAX_POWER_BITS:
+        raise ExpressionError(f"power of numbers is too large to compute exactly "
+                              f"(more than {MAX_POWER_BITS} bits; limit about 1e{MAX_POWER_LOG10})")
+    if abs(float(exp) * (math.log10(abs(base.p)) - math.log10(base.q))) > MAX_POWER_LOG10:
+        raise ExpressionError(f"power of numbers is beyond 1e+-{MAX_POWER_LOG10}")
+
+
+def _rational_bits(factor: sympy.Expr) -> float:
+    """Bits of exact rational arithmetic sympy does when an integer power of ``factor`` is taken."""
+    if factor.is_Rational:
+        return _bits(factor)
+    if factor.is_Pow and factor.base.is_Rational and factor.exp.is_Rational:
+        return abs(float(factor.exp)) * _bits(factor.base)
+    return 0.0
+
+
+def _check_exponent(exp: sympy.Expr) -> None:
+    if abs(float(exp)) > MAX_EXPONENT:
+        raise ExpressionError(f"exponent {float(exp):.6g} is too large (|exponent| may be at most {MAX_EXPONENT} "
+                              "unless the base is a number)")
+
+
+def _power(base: sympy.Expr, exp: sympy.Expr) -> sympy.Expr:
+    """base**exp, with sizes checked before sympy evaluates anything."""
+    if base.is_Rational and exp.is_Rational:
+        _check_number_power(base, exp)
+    elif exp.is_Rational:
+        _check_exponent(exp)
+        if float(abs(exp)) * sum(_rational_bits(f) for f in sympy.Mul.make_args(base)) > MAX_POWER_BITS:
+            raise ExpressionError(f"power is too large to compute exactly (more than {MAX_POWER_BITS} bits)")
+    elif not base.is_Rational and not exp.free_symbols:
+        _check_exponent(_numeric(exp))
+    return sympy.Pow(base, exp)
+
+
+def _numeric(value: sympy.Expr) -> sympy.Float:
+    """Float value of a symbol-free expression; ExpressionError unless real and finite."""
+    try:
+        approx = value.evalf(15, chop=True)
+        re_part, im_part = (approx, 0) if approx.is_Float else approx.as_real_imag()
+        re_f, im_f = float(re_part), float(im_part)
+    except Exception:  # sympy raises many exception types for values it cannot evaluate
+        raise ExpressionError("a constant part of the expression cannot be evaluated") from None
+    if math.isnan(re_f) or math.isnan(im_f):
+        raise ExpressionError("a constant part of the expression is undefined (e.g. 0/0)")
+    if im_f != 0:
+        raise ExpressionError("a constant part of the expression is complex "
+                              "(e.g. sqrt or log of a negative number); only real values are allowed")
+    if abs(re_f) > _FLOAT_MAX:
+        raise ExpressionError("a constant part of the expression is too large for a double")
+    return sympy.Float(re_f)
+
+
+_NONFINITE = (sympy.zoo, sympy.nan, sympy.oo, -sympy.oo)
+_NONFINITE_IDS = frozenset(map(id, _NONFINITE))
+
+
+def _check_node(node: sympy.Expr) -> None:
+    """Reject a freshly built node that is infinite, undefined, too big or a too-high power."""
+    if id(node) in _NONFINITE_IDS:  # identity test: sympy's == would sympify
+        raise ExpressionError("the result is infinite or undefined (e.g. division by zero, log(0))")
+    if node.is_Rational:
+        if abs(node.p) > _FLOAT_MAX_INT * node.q:
+            raise ExpressionError("a constant is too large for a double")
+        if node.q.bit_length() > MAX_RATIONAL_BITS:
+            raise ExpressionError(f"a constant needs more than {MAX_RATIONAL_BITS} bits to represent exactly")
+    # sympy merges powers ((x**64)**64 -> x**4096, x**64*x -> x**65): check what it produced
+    for part in (node, *node.args) if node.is_Mul else (node,):
+        if part.is_Pow and part.exp.is_Rational and not part.base.is_Rational:
+            _check_exponent(part.exp)
+
+
+def _is_condition(value: sympy.Basic) -> bool:
+    return isinstance(value, Boolean) and not isinstance(value, sympy.Expr)  # sympy.Symbol is both
+
+
+def _undeclared(name: str, symbols: Mapping[str, sympy.Symbol]) -> str:
+    close = difflib.get_close_matches(name, [s for s in symbols if isinstance(s, str)], n=3)
+    hint = {"e": "write exp(1) for Euler's number", "E": "write exp(1) for Euler's number",
+            "I": "complex numbers are not supported"}.get(name, "")
+    if name in ("inf", "oo", "nan", "zoo"):
+        hint = "infinite and undefined values are not allowed"
+    if close:
+        hint = "did you mean " + " or ".join(f"'{c}'" for c in close) + "?"
+    return f"undeclared name '{name}'" + (f"; {hint}" if hint else "")
+
+
+# ---------------------------------------------------------------- parser
+
+# Infix binding powers, higher binds tighter. Prefix - and + parse their operand at 7 (so -x**2 is
+# -(x**2) but -x*y is (-x)*y), `not` at 3 (below comparisons); ** parses its right side at 7, which
+# makes it right-associative and lets the exponent start with a unary minus.
+_INFIX = {"or": 1, "and": 2, "<": 4, "<=": 4, ">": 4, ">=": 4, "+": 5, "-": 5, "*": 6, "/": 6, "**": 8}
+_COMPARE = {"<": sympy.Lt, "<=": sympy.Le, ">": sympy.Gt, ">=": sympy.Ge}
+_CHAINS = {"or": (("or",), sympy.Or), "and": (("and",), sympy.And),
+           "+": (("+", "-"), sympy.Add), "-": (("+", "-"), sympy.Add),
+           "*": (("*", "/"), sympy.Mul), "/": (("*", "/"), sympy.Mul)}
+
+
+class _Parser:
+    """Pratt parser building sympy objects directly; one instance per parse.
+
+    Recursion happens only through nesting constructs, each counted by
+    ``enter``, so the Python stack stays within about 8 frames per level.
+    """
+
+    def __init__(self, text: str, symbols: Mapping[str, sympy.Symbol]):
+        self.tokens = _tokenize(text)
+        self.index = 0
+        self.depth = 0
+        self.symbols = symbols
+        self.constant: dict[sympy.Basic, bool] = {}
+
+    def peek(self) -> _Token:
+        return self.tokens[self.index]
+
+    def advance(self) -> _Token:
+        token = self.tokens[self.index]
+        if token.kind == "bad":
+            raise ExpressionError(token.message, token.pos)
+        self.index += 1
+        return token
+
+    def enter(self, token: _Token) -> None:
+        self.depth += 1
+        if self.depth > MAX_DEPTH:
+            raise ExpressionError(f"expression is nested too deeply (more than {MAX_DEPTH} levels of "
+                                  "parentheses, calls, unary operators or powers)", token.pos)
+
+    def unexpected(self, token: _Token, expected: str = "") -> None:
+        suffix = f"; expected {expected}" if expected else ""
+        if token.kind == "bad":
+            raise ExpressionError(token.message, token.pos)
+        if token.kind == "end":
+            raise ExpressionError("unexpected end of expression" + suffix, token.pos)
+        if token.text in _PYTHON_KEYWORDS - {"and", "or", "not"}:
+            raise ExpressionError(f"'{token.text}' is Python syntax, not part of the expression language",
+                                  token.pos)
+        if token.kind in ("num", "name") or token.text == "(":
+            raise ExpressionError(f"missing operator before '{token.text}' (use * to multiply)", token.pos)
+        raise ExpressionError(f"unexpected '{token.text}'" + suffix, token.pos)
+
+    def close(self, opened: _Token) -> None:
+        if self.peek().text != ")":
+            if self.peek().kind == "end":
+                raise ExpressionError(f"'{opened.text}' opened here is never closed", opened.pos)
+            self.unexpected(self.peek(), "')'")
+        self.advance()
+        self.depth -= 1
+
+    def is_constant(self, node: sympy.Basic) -> bool:
+        """True if ``node`` has no symbols; memoized so deep trees are not rescanned per node."""
+        known = self.constant.get(node)
+        if known is None:
+            known = not node.is_Symbol if node.is_Atom else all(self.is_constant(a) for a in node.args)
+            self.constant[node] = known
+        return known
+
+    def build(self, pos: int, fn: Callable, *args: sympy.Basic) -> sympy.Basic:
+        """Call a sympy constructor and check the node; every failure becomes ExpressionError at ``pos``."""
+        try:
+            node = fn(*args)
+            if isinstance(node, sympy.Expr):
+                _check_node(node)
+                if not node.is_Rational and self.is_constant(node):
+                    _numeric(node)
+        except ExpressionError as exc:
+            raise ExpressionError(exc.message, pos if exc.position is None else exc.position) from None
+        except Exception as exc:  # sympy signals impossible operations with many exception types
+            raise ExpressionError(f"cannot build this expression: {exc}", pos) from None
+        return node
+
+    @staticmethod
+    def need(value: sympy.Basic, condition: bool, token: _Token, where: str) -> sympy.Basic:
+        if condition and not _is_condition(value):
+            raise ExpressionError(f"{where} needs a condition (a comparison such as x < 1), "
+                                  "got an expression", token.pos)
+        if not condition and not isinstance(value, sympy.Expr):
+            raise ExpressionError(f"{where} needs an expression, got a condition", token.pos)
+        return value
+
+    def parse(self, min_bp: int) -> sympy.Basic:
+        left = self.prefix()
+        while True:
+            token = self.peek()
+            bp = _INFIX.get(token.text) if token.kind in ("op", "name") else None
+            if bp is None:
+                if token.kind == "end" or token.text in (")", ","):
+                    return left
+                self.unexpected(token)
+            if bp < min_bp:
+                return left
+            if token.text in _COMPARE:
+                left = self.comparison(left)
+            elif token.text in _CHAINS:
+                left = self.chain(left, bp)
+            else:  # "**"
+                self.advance()
+                self.enter(token)
+                exponent = self.need(self.parse(7), False, token, "'**'")
+                self.depth -= 1
+                left = self.build(token.pos, _power, self.need(left, False, token, "'**'"), exponent)
+
+    def chain(self, left: sympy.Basic, bp: int) -> sympy.Basic:
+        """A run of same-precedence operators, built with one Add/Mul/And/Or call (not pairwise)."""
+        first = self.peek()
+        ops, combine = _CHAINS[first.text]
+        condition = combine in (sympy.And, sympy.Or)
+        items = [self.need(left, condition, first, f"'{first.text}'")]
+        while self.peek().text in ops:
+            token = self.advance()
+            item = self.need(self.parse(bp + 1), condition, token, f"'{token.text}'")
+            if token.text == "-":
+                item = self.build(token.pos, sympy.Mul, sympy.S.NegativeOne, item)
+            elif token.text == "/":
+                if item is sympy.S.Zero:
+                    raise ExpressionError("division by zero", token.pos)
+                item = self.build(token.pos, _power, item, sympy.S.NegativeOne)
+            items.append(item)
+        return self.build(first.pos, combine, *items)
+
+    def comparison(self, left: sympy.Basic) -> sympy.Basic:
+        """``a < b <= c`` becomes And(a < b, b <= c), as in Python."""
+        first = self.peek()
+        items = [self.need(left, False, first, f"'{first.text}'")]
+        parts = []
+        while self.peek().text in _COMPARE:
+            token = self.advance()
+            items.append(self.need(self.parse(5), False, token, f"'{token.text}'"))
+            parts.append(self.build(token.pos, _COMPARE[token.text], items[-2], items[-1]))
+        return parts[0] if len(parts) == 1 else self.build(first.pos, sympy.And, *parts)
+
+    def prefix(self) -> sympy.Basic:
+        token = self.peek()
+        if token.kind == "num":
+            return self.build(token.pos, _number, self.advance().text)
+        if token.kind == "name":
+            return self.name()
+        if token.text == "(":
+            self.enter(self.advance())
+            if self.peek().text == ")":
+                raise ExpressionError("empty parentheses", token.pos)
+            inner = self.parse(0)
+            self.close(token)
+            return inner
+        if token.text in ("-", "+"):
+            self.enter(self.advance())
+            operand = self.need(self.parse(7), False, token, f"unary '{token.text}'")
+            self.depth -= 1
+            return operand if token.text == "+" else self.build(token.pos, sympy.Mul, sympy.S.NegativeOne,
+                                                                 operand)
+        if token.kind == "end" and self.index == 0:
+            raise ExpressionError("empty expression", 0)
+        self.unexpected(token, "a number, name or '('")
+
+    def name(self) -> sympy.Basic:
+        token = self.advance()
+        name = token.text
+        if "__" in name:
+            raise ExpressionError(f"names containing '__' are not allowed ('{name}')", token.pos)
+        if name == "not":
+            self.enter(token)
+            operand = self.need(self.parse(3), True, token, "'not'")
+            self.depth -= 1
+            return self.build(token.pos, sympy.Not, operand)
+        if name in ("and", "or"):
+            raise ExpressionError(f"'{name}' needs a condition on its left", token.pos)
+        if name in ("True", "False"):
+            raise ExpressionError(f"'{name}' is not an expression; write a comparison such as x > 0", token.pos)
+        if name in _PYTHON_KEYWORDS:
+            raise ExpressionError(f"'{name}' is a Python keyword; Python code is not allowed in expressions",
+                                  token.pos)
+        if self.peek().text == "(":
+            return self.call(token)
+        if name in CONSTANTS:
+            return CONSTANTS[name]
+        if name in FUNCTIONS:
+            raise ExpressionError(f"'{name}' is a function; call it with parentheses: "
+                                  f"{FUNCTIONS[name].signature}", token.pos)
+        if name not in RESERVED_NAMES and name in self.symbols:
+            return self.symbols[name]
+        raise ExpressionError(_undeclared(name, self.symbols), token.pos)
+
+    def call(self, token: _Token) -> sympy.Basic:
+        name, function = token.text, FUNCTIONS.get(token.text)
+        if function is None:
+            if name in self.symbols or name in RESERVED_NAMES:
+                raise ExpressionError(f"'{name}' is not a function and cannot be called; "
+                                      f"write {name}*(...) to multiply", token.pos)
+            close = difflib.get_close_matches(name, list(FUNCTIONS), n=1)
+            hint = f"did you mean '{close[0]}'? " if close else ""
+            raise ExpressionError(f"function '{name}' is not allowed; {hint}allowed functions: "
+                                  + ", ".join(sorted(FUNCTIONS)), token.pos)
+        opened = self.advance()
+        self.enter(opened)
+        args: list[sympy.Basic] = []
+        while self.peek().text != ")" or args:
+            start = self.peek()
+            value = self.parse(0)
+            args.append(self.need(value, len(args) in function.condition_args, start,
+                                  f"argument {len(args) + 1} of {name}"))
+            if self.peek().text != ",":
+                break
+            self.advance()
+        self.close(opened)
+        problem = function.arity_problem(len(args))
+        if problem:
+            raise ExpressionError(problem, token.pos)
+        return self.build(token.pos, function.build, *args)
+
+
+def _parse(text: str, symbols: Mapping[str, sympy.Symbol], condition: bool) -> sympy.Basic:
+    """Parse ``text`` as a condition or an expression and run the whole-result checks."""
+    if not isinstance(text, str):
+        raise TypeError(f"expression text must be a str, got {type(text).__name__}")
+    if len(text) > MAX_LENGTH:
+        raise ExpressionError(f"expression is too long ({len(text)} characters; limit {MAX_LENGTH})")
+    parser = _Parser(text, symbols)
+    try:
+        value = parser.parse(0)
+    except RecursionError:  # only possible when the caller's own stack is already nearly exhausted
+        raise ExpressionError("expression is nested too deeply") from None
+    end = parser.peek()
+    if end.text == ")":
+        raise ExpressionError("unmatched ')'", end.pos)
+    if end.text == ",":
+        raise ExpressionError("',' outside a function call", end.pos)
+    if condition and not _is_condition(value):
+        raise ExpressionError("expected a condition (a comparison such as x < 1), got an expression")
+    if not condition and not isinstance(value, sympy.Expr):
+        raise ExpressionError("expected an expression, got a condition; comparisons belong in "
+                              "conditions and in the first argument of if_else")
+    if value.has(*_NONFINITE) or value.has(sympy.I):
+        raise ExpressionError("the result is infinite, undefined or complex; only finite real values "
+                              "are allowed")
+    return value
+
+
+def parse_expression(text: str, symbols: Mapping[str, sympy.Symbol]) -> sympy.Expr:
+    """Parse a real-valued expression such as ``"-m*g*sin(theta)/(M + m*sin(theta)**2)"``.
+
+    Parameters
+    ----------
+    text : str
+        Expression text (at most 5000 characters).
+    symbols : Mapping[str, sympy.Symbol]
+        The declared names; any other name is an error. Reserved names
+        (functions, ``pi``, ``e``, ...) are never looked up here.
+
+    Returns
+    -------
+    sympy.Expr
+        Exact expression (rationals, never Floats) built with sympy constructors.
+
+    Raises
+    ------
+    ExpressionError
+        For every problem in ``text``, with the 0-based character position.
+    TypeError
+        If ``text`` is not a str.
+    """
+    return _parse(text, symbols, condition=False)
+
+
+def parse_condition(text: str, symbols: Mapping[str, sympy.Symbol]) -> Boolean:
+    """Parse a condition such as ``"-1 < x < 1 and not v > 2"``.
+
+    Parameters
+    ----------
+    text : str
+        Comparisons ``< <= > >=`` between expressions (chains allowed),
+        combined with ``and``, ``or``, ``not`` and parentheses.
+    symbols : Mapping[str, sympy.Symbol]
+        The declared names.
+
+    Returns
+    -------
+    sympy.logic.boolalg.Boolean
+        A relational or And/Or/Not of relationals (sympy.true/false when
+        only numbers are compared).
+
+    Raises
+    ------
+    ExpressionError
+        For every problem in ``text``.
+    TypeError
+        If ``text`` is not a str.
+    """
+    return _parse(text, symbols, condition=True)

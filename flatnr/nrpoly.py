@@ -1,0 +1,457 @@
+"""Closed-loop polynomials of Newton-Raphson (NR) tracking and their verdicts.
+
+Flat channel of order ``r`` (``y^(r) = v``), horizon ``T``, speedup ``alpha``.
+The flat predictor with ``v`` held is
+``yhat(t+T) = sum_{k<r} T^k/k! y^(k) + T^r/r! v``.
+
+* DNRC (finite ``alpha``), ``v' = alpha r!/T^r (ref(t+T) - yhat)``:
+  ``p_dnrc(s) = s^(r+1) + alpha sum_{k<=r} r!/(k! T^(r-k)) s^k = P0 + alpha Q``.
+  With ``s = sigma/T`` and ``beta = alpha T``,
+  ``T^(r+1) p_dnrc = sigma^(r+1) + beta sum_k r!/k! sigma^k``, so stability
+  depends on ``beta`` only; all Routh work is done in ``(sigma, beta)``.
+* SNRC (``alpha -> oo``): ``sum_{k<=r} (sT)^k/k!`` (truncated exponential),
+  Hurwitz or not independently of ``T > 0``.
+* alpha-stability: ``Q`` Hurwitz (``deg P0 = deg Q + 1``, both with positive
+  leading coefficients) is sufficient for stability at all large ``alpha``,
+  and necessary up to the boundary case of roots of ``Q`` on the axis.
+
+For a linear square plant ``x' = Ax + Bu, y = Cx`` the NR loop on
+``z = [x; u]`` is ``Phi_alpha = [[A, B], [-alpha K, -alpha I]]`` with
+``K = J(T)^-1 C e^{AT}`` and ``J(T) = C int_0^T e^{As} ds B``;
+:func:`linear_nr_loop` derives it and its polynomial exactly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import sympy as sp
+
+from .routh import (RouthTable, condition_set, hurwitz_conditions, is_hurwitz,
+                    routh_table, to_exact, upper_threshold)
+
+s = sp.Symbol("s")
+T = sp.Symbol("T", positive=True)
+alpha = sp.Symbol("alpha", positive=True)
+sigma = sp.Symbol("sigma")
+beta = sp.Symbol("beta", positive=True)
+
+__all__ = ["s", "T", "alpha", "sigma", "beta", "dnrc_char_poly", "snrc_char_poly",
+           "nr_q_poly", "nr_p0_poly", "dnrc_scaled_poly", "snrc_scaled_poly",
+           "ChannelStability", "analyse_channel", "per_order_results",
+           "CoupledChannels", "analyse_coupled", "LinearNRLoop", "linear_nr_loop",
+           "integrator_chain"]
+
+
+# ----------------------------------------------------------------------------
+# per-channel polynomials
+# ----------------------------------------------------------------------------
+def _check_order(r) -> int:
+    if int(r) != r or r < 1:
+        raise ValueError(f"the order r must be a positive integer, got {r!r}")
+    return int(r)
+
+
+def nr_q_poly(r: int, s: sp.Symbol = s, T: sp.Expr = T) -> sp.Expr:
+    """``Q(s) = sum_{k<=r} r!/(k! T^(r-k)) s^k``, the coefficient of ``alpha``."""
+    r = _check_order(r)
+    return sp.Add(*[sp.factorial(r) / (sp.factorial(k) * T ** (r - k)) * s ** k for k in range(r + 1)])
+
+
+def nr_p0_poly(r: int, s: sp.Symbol = s) -> sp.Expr:
+    """``P0(s) = s^(r+1)``, the DNRC polynomial at ``alpha = 0``."""
+    return s ** (_check_order(r) + 1)
+
+
+def dnrc_char_poly(r: int, s: sp.Symbol = s, alpha: sp.Expr = alpha, T: sp.Expr = T) -> sp.Expr:
+    """DNRC closed-loop characteristic polynomial ``P0(s) + alpha Q(s)``.
+
+    Parameters
+    ----------
+    r : int
+        Order of the flat channel.
+    s, alpha, T : sympy expressions
+        Laplace variable, speedup and horizon.
+
+    Returns
+    -------
+    sympy.Expr
+        ``s^(r+1) + alpha sum_{k<=r} r!/(k! T^(r-k)) s^k`` (exact).
+    """
+    return nr_p0_poly(r, s) + alpha * nr_q_poly(r, s, T)
+
+
+def snrc_char_poly(r: int, s: sp.Symbol = s, T: sp.Expr = T) -> sp.Expr:
+    """SNRC closed-loop characteristic polynomial ``sum_{k<=r} (sT)^k/k!``."""
+    r = _check_order(r)
+    return sp.Add(*[(s * T) ** k / sp.factorial(k) for k in range(r + 1)])
+
+
+def snrc_scaled_poly(r: int, x: sp.Symbol = sigma) -> sp.Poly:
+    """``r!`` times the truncated exponential in ``sigma = sT``: ``sum r!/k! sigma^k``."""
+    r = _check_order(r)
+    return sp.Poly([sp.factorial(r) / sp.factorial(k) for k in range(r, -1, -1)], x)
+
+
+def dnrc_scaled_poly(r: int, x: sp.Symbol = sigma, b: sp.Expr = beta) -> sp.Poly:
+    """``T^(r+1) p_dnrc(sigma/T) = sigma^(r+1) + beta sum_k r!/k! sigma^k`` as a Poly in sigma."""
+    return sp.Poly(x ** (r + 1) + b * snrc_scaled_poly(r, x).as_expr(), x)
+
+
+# ----------------------------------------------------------------------------
+# per-channel analysis
+# ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ChannelStability:
+    """Exact stability facts of one NR channel of order ``r``.
+
+    Attributes
+    ----------
+    r : int
+    snrc_poly : sympy.Expr
+        SNRC polynomial in ``s, T``.
+    snrc_scaled : sympy.Poly
+        ``r!`` times it in ``sigma = sT`` (integer coefficients).
+    snrc_routh : RouthTable
+        Routh table of ``snrc_scaled``.
+    snrc_hurwitz : bool
+        SNRC is Hurwitz (for every ``T > 0``).
+    dnrc_poly : sympy.Expr
+        DNRC polynomial in ``s, alpha, T``.
+    dnrc_scaled : sympy.Poly
+        In ``sigma`` with coefficients in ``beta = alpha T``.
+    routh : RouthTable
+        Routh table of ``dnrc_scaled`` (entries rational in ``beta``).
+    conditions : tuple
+        Simplified Hurwitz conditions in ``beta`` (given ``beta > 0``).
+    stable_set : sympy.Set
+        Exact set of ``beta > 0`` for which DNRC is Hurwitz.
+    beta_threshold_exact : sympy.Expr or None
+        Infimum ``b`` with DNRC Hurwitz for all ``beta > b`` (0 if all
+        ``beta > 0`` work, None if no unbounded stable interval exists).
+    beta_threshold : float or None
+    Q, P0 : sympy.Expr
+        ``p_dnrc = P0 + alpha Q`` (in ``s, T``).
+    q_conditions : tuple
+        Hurwitz conditions of ``Q`` in ``s`` given ``T > 0``.
+    alpha_stable : bool
+        ``Q`` is Hurwitz: stable for all sufficiently large ``alpha``.
+    """
+
+    r: int
+    snrc_poly: sp.Expr
+    snrc_scaled: sp.Poly
+    snrc_routh: RouthTable
+    snrc_hurwitz: bool
+    dnrc_poly: sp.Expr
+    dnrc_scaled: sp.Poly
+    routh: RouthTable
+    conditions: tuple
+    stable_set: sp.Set
+    beta_threshold_exact: sp.Expr | None
+    beta_threshold: float | None
+    Q: sp.Expr
+    P0: sp.Expr
+    q_conditions: tuple
+    alpha_stable: bool
+
+    def alpha_threshold(self, horizon) -> sp.Expr | None:
+        """``alpha`` threshold ``beta_threshold_exact / T`` for a given horizon ``T``."""
+        return None if self.beta_threshold_exact is None else self.beta_threshold_exact / sp.sympify(horizon)
+
+
+def _verdict(conditions: tuple) -> bool | None:
+    """True if no condition is left, False if one is false, else None."""
+    if not conditions:
+        return True
+    if sp.false in conditions:
+        return False
+    return None
+
+
+def analyse_channel(r: int) -> ChannelStability:
+    """Derive the exact SNRC/DNRC stability facts of an order-``r`` channel.
+
+    Parameters
+    ----------
+    r : int
+        Order of the flat channel (any positive integer).
+
+    Returns
+    -------
+    ChannelStability
+    """
+    r = _check_order(r)
+    snrc_scaled = snrc_scaled_poly(r)
+    snrc_tab = routh_table(snrc_scaled)
+    dnrc_scaled = dnrc_scaled_poly(r)
+    tab = routh_table(dnrc_scaled, sigma)
+    conds = hurwitz_conditions(dnrc_scaled, sigma, [beta > 0])
+    stable = condition_set(conds, beta, sp.Interval.open(0, sp.oo))
+    thr = upper_threshold(stable)
+    q = nr_q_poly(r)
+    q_conds = hurwitz_conditions(q, s, [T > 0])
+    alpha_stable = _verdict(q_conds)
+    if alpha_stable is None:                   # cannot happen: T scales out of Q
+        raise AssertionError(f"Q undecided for r={r}: {q_conds}")
+    return ChannelStability(
+        r=r, snrc_poly=snrc_char_poly(r), snrc_scaled=snrc_scaled, snrc_routh=snrc_tab,
+        snrc_hurwitz=bool(snrc_tab.hurwitz), dnrc_poly=dnrc_char_poly(r),
+        dnrc_scaled=dnrc_scaled, routh=tab, conditions=conds, stable_set=stable,
+        beta_threshold_exact=thr, beta_threshold=None if thr is None else float(sp.N(thr, 30)),
+        Q=q, P0=nr_p0_poly(r), q_conditions=q_conds, alpha_stable=alpha_stable)
+
+
+def per_order_results(rmax: int = 8) -> list[ChannelStability]:
+    """:func:`analyse_channel` for ``r = 1..rmax``."""
+    return [analyse_channel(r) for r in range(1, _check_order(rmax) + 1)]
+
+
+# ----------------------------------------------------------------------------
+# several channels sharing alpha and T
+# ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CoupledChannels:
+    """Several flat channels under one ``alpha`` and ``T`` (so one ``beta``).
+
+    Attributes
+    ----------
+    orders : tuple of int
+    channels : tuple of ChannelStability
+    beta_value : sympy.Rational
+        The numeric point at which the product polynomial is checked.
+    product_poly : sympy.Poly
+        Product of the scaled DNRC polynomials at ``beta_value``.
+    product_routh : RouthTable
+    hurwitz : bool
+        Verdict of the product table.
+    channel_hurwitz : tuple of bool
+        Per-channel verdicts at ``beta_value`` from their ``stable_set``.
+    stable_set : sympy.Set
+        Intersection of the channel sets.
+    beta_threshold_exact : sympy.Expr or None
+    """
+
+    orders: tuple
+    channels: tuple
+    beta_value: sp.Expr
+    product_poly: sp.Poly
+    product_routh: RouthTable
+    hurwitz: bool
+    channel_hurwitz: tuple
+    stable_set: sp.Set
+    beta_threshold_exact: sp.Expr | None
+
+
+def analyse_coupled(orders: Sequence[int], beta_value) -> CoupledChannels:
+    """Channels of the given orders sharing ``beta``; product Routh at ``beta_value``."""
+    chans = tuple(analyse_channel(r) for r in orders)
+    b = sp.Rational(beta_value) if not isinstance(beta_value, sp.Basic) else beta_value
+    prod = sp.Poly(sp.Mul(*[c.dnrc_scaled.as_expr().subs(beta, b) for c in chans]), sigma)
+    tab = routh_table(prod)
+    st = sp.Intersection(*[c.stable_set for c in chans]) if chans else sp.Interval.open(0, sp.oo)
+    return CoupledChannels(
+        orders=tuple(orders), channels=chans, beta_value=b, product_poly=prod, product_routh=tab,
+        hurwitz=bool(tab.hurwitz), channel_hurwitz=tuple(bool(c.stable_set.contains(b)) for c in chans),
+        stable_set=st, beta_threshold_exact=upper_threshold(st))
+
+
+# ----------------------------------------------------------------------------
+# linear plants
+# ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LinearNRLoop:
+    """The NR loop of a square linear plant, derived exactly.
+
+    Attributes
+    ----------
+    A, B, C : sympy.ImmutableMatrix
+    T : sympy.Expr
+    s, alpha : sympy.Symbol
+    nilpotent : bool
+        ``A`` is nilpotent (exponential and integral are finite sums).
+    expAT : sympy.ImmutableMatrix
+        ``e^{AT}``.
+    integral : sympy.ImmutableMatrix
+        ``int_0^T e^{As} ds``.
+    J : sympy.ImmutableMatrix
+        ``C integral B``.
+    K : sympy.ImmutableMatrix
+        ``J^-1 C e^{AT}``.
+    Phi : sympy.ImmutableMatrix
+        ``[[A, B], [-alpha K, -alpha I]]``.
+    char_poly : sympy.Expr
+        ``det(sI - Phi)``, expanded, polynomial in ``s`` and ``alpha``.
+    alpha_coeffs : tuple of sympy.Expr
+        ``char_poly = sum_j alpha^j alpha_coeffs[j]`` (polynomials in ``s``).
+    affine : bool
+        Degree at most one in ``alpha`` (always for one channel).
+    Q, P0 : sympy.Expr or None
+        ``char_poly = alpha Q + P0`` when affine (``Q`` None otherwise).
+    high_gain_poly : sympy.Expr
+        Coefficient of the top power ``alpha^m``; equals
+        ``det(sI - A + B K)``, the SNRC loop.
+    alpha_stable_conditions : tuple
+        Hurwitz conditions of ``high_gain_poly`` (symbols assumed positive
+        only for ``T``).
+    alpha_stable : bool or None
+        ``high_gain_poly`` Hurwitz: stable for all sufficiently large alpha.
+    alpha_conditions : tuple or None
+        Hurwitz conditions of ``char_poly`` in ``alpha > 0`` (numeric plant).
+    stable_alpha_set : sympy.Set or None
+        Exact set of ``alpha > 0`` with a Hurwitz loop (numeric plant).
+    alpha_threshold_exact : sympy.Expr or None
+        Infimum ``a`` with stability for all ``alpha > a`` (numeric plant).
+    alpha_threshold : float or None
+    """
+
+    A: sp.ImmutableMatrix
+    B: sp.ImmutableMatrix
+    C: sp.ImmutableMatrix
+    T: sp.Expr
+    s: sp.Symbol
+    alpha: sp.Symbol
+    nilpotent: bool
+    expAT: sp.ImmutableMatrix
+    integral: sp.ImmutableMatrix
+    J: sp.ImmutableMatrix
+    K: sp.ImmutableMatrix
+    Phi: sp.ImmutableMatrix
+    char_poly: sp.Expr
+    alpha_coeffs: tuple
+    affine: bool
+    Q: sp.Expr | None
+    P0: sp.Expr
+    high_gain_poly: sp.Expr
+    alpha_stable_conditions: tuple
+    alpha_stable: bool | None
+    alpha_conditions: tuple | None
+    stable_alpha_set: sp.Set | None
+    alpha_threshold_exact: sp.Expr | None
+    alpha_threshold: float | None
+
+    @property
+    def n(self) -> int:
+        """Plant state dimension."""
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        """Number of channels (inputs = outputs)."""
+        return self.B.shape[1]
+
+    def phi_at(self, alpha_value, horizon=None):
+        """``Phi_alpha`` as a float numpy array (``horizon`` fills a symbolic ``T``)."""
+        import numpy as np
+        subs = {self.alpha: alpha_value}
+        if horizon is not None and isinstance(self.T, sp.Symbol):
+            subs[self.T] = horizon
+        return np.array(self.Phi.subs(subs).evalf(), dtype=float)
+
+
+def integrator_chain(r: int) -> tuple[sp.ImmutableMatrix, sp.ImmutableMatrix, sp.ImmutableMatrix]:
+    """``(A, B, C)`` of ``y^(r) = u``: shift matrix, ``e_r``, ``e_1^T``."""
+    r = _check_order(r)
+    A = sp.ImmutableMatrix(r, r, lambda i, j: 1 if j == i + 1 else 0)
+    B = sp.ImmutableMatrix(r, 1, lambda i, j: 1 if i == r - 1 else 0)
+    C = sp.ImmutableMatrix(1, r, lambda i, j: 1 if j == 0 else 0)
+    return A, B, C
+
+
+def _is_nilpotent(A: sp.Matrix) -> bool:
+    return bool((A ** A.shape[0]).is_zero_matrix)
+
+
+def _exp_and_integral(A: sp.Matrix, horizon: sp.Expr, nilpotent: bool):
+    """``e^{A T}`` and ``int_0^T e^{As} ds`` (finite series if nilpotent)."""
+    n = A.shape[0]
+    if nilpotent:
+        powers = [sp.eye(n)]
+        for _ in range(1, n):
+            powers.append(powers[-1] * A)
+        e = sum((p * horizon ** k / sp.factorial(k) for k, p in enumerate(powers)), sp.zeros(n))
+        w = sum((p * horizon ** (k + 1) / sp.factorial(k + 1) for k, p in enumerate(powers)), sp.zeros(n))
+        return e, w
+    real = _real_form
+    e = (sp.Matrix(A) * horizon).exp().applyfunc(real)
+    if A.det() != 0:                           # int_0^T e^{As} ds = A^-1 (e^{AT} - I)
+        return e, (sp.Matrix(A).inv() * (e - sp.eye(n))).applyfunc(real)
+    aug = sp.Matrix(sp.BlockMatrix([[A, sp.eye(n)], [sp.zeros(n), sp.zeros(n)]]))
+    big = (aug * horizon).exp().applyfunc(real)
+    return e, big[:n, n:]
+
+
+def _real_form(x: sp.Expr) -> sp.Expr:
+    """Entries of the exponential of a real matrix: drop ``re``/``im``/``I``."""
+    if x.has(sp.I) or x.has(sp.re) or x.has(sp.im):
+        x = sp.expand_complex(x)
+    return sp.cancel(sp.expand(x))
+
+
+def _only_numbers(expr: sp.Expr, allowed: set) -> bool:
+    return expr.free_symbols <= allowed
+
+
+def linear_nr_loop(A, B, C, T, alpha: sp.Symbol = alpha, s: sp.Symbol = s) -> LinearNRLoop:
+    """Derive the exact NR closed loop of a square linear plant.
+
+    Parameters
+    ----------
+    A, B, C : matrix-like
+        ``x' = Ax + Bu, y = Cx`` with ``dim y = dim u``; numeric or symbolic.
+    T : number or sympy.Expr
+        Prediction horizon (positive).
+    alpha, s : sympy.Symbol
+        Speedup and Laplace variable.
+
+    Returns
+    -------
+    LinearNRLoop
+
+    Raises
+    ------
+    ValueError
+        On inconsistent shapes, a non-square plant, ``T <= 0`` or a singular
+        ``J(T)`` (NR needs it invertible).
+    """
+    A, B, C = (sp.ImmutableMatrix(sp.Matrix(M).applyfunc(to_exact)) for M in (A, B, C))
+    n, m = A.shape[0], B.shape[1]
+    if A.shape != (n, n) or B.shape[0] != n or C.shape != (m, n):
+        raise ValueError(f"shapes must be A (n,n), B (n,m), C (m,n); got {A.shape}, {B.shape}, {C.shape}"
+                         " (the plant must be square: dim y = dim u)")
+    horizon = to_exact(T)
+    if horizon.is_number and not horizon.is_positive:
+        raise ValueError(f"the horizon T must be positive, got {T}")
+    nil = _is_nilpotent(A)
+    e, w = _exp_and_integral(A, horizon, nil)
+    J = sp.ImmutableMatrix((C * w * B).applyfunc(sp.cancel))
+    det_j = sp.simplify(J.det())
+    if det_j == 0:
+        raise ValueError(f"J(T) = C int_0^T e^(As) ds B is singular for T = {horizon}: "
+                         "the NR law needs it invertible (check relative degrees and the horizon)")
+    K = sp.ImmutableMatrix((J.inv() * C * e).applyfunc(sp.cancel))
+    Phi = sp.ImmutableMatrix(sp.BlockMatrix([[A, B], [-alpha * K, -alpha * sp.eye(m)]]).as_explicit())
+    char_sa = sp.Poly((s * sp.eye(n + m) - Phi).det(method="berkowitz"), s, alpha)
+    char = sp.Add(*[sp.cancel(c) * s ** i * alpha ** j for (i, j), c in char_sa.terms()])
+    deg_a = char_sa.degree(alpha)
+    coeffs = tuple(sp.Add(*[sp.cancel(c) * s ** i for (i, j), c in char_sa.terms() if j == k])
+                   for k in range(deg_a + 1))
+    affine = len(coeffs) <= 2
+    high = coeffs[-1]
+    t_pos = [horizon] if isinstance(horizon, sp.Symbol) else []
+    hg_conds = hurwitz_conditions(high, s, t_pos)
+    numeric = _only_numbers(char, {s, alpha})
+    a_conds = a_set = a_thr = None
+    if numeric:
+        a_conds = hurwitz_conditions(sp.Poly(char, s), s, [alpha > 0])
+        a_set = condition_set(a_conds, alpha, sp.Interval.open(0, sp.oo))
+        a_thr = upper_threshold(a_set)
+    return LinearNRLoop(
+        A=A, B=B, C=C, T=horizon, s=s, alpha=alpha, nilpotent=nil,
+        expAT=sp.ImmutableMatrix(e), integral=sp.ImmutableMatrix(w), J=J, K=K, Phi=Phi,
+        char_poly=char, alpha_coeffs=coeffs, affine=affine,
+        Q=coeffs[1] if affine and len(coeffs) == 2 else None, P0=coeffs[0],
+        high_gain_poly=high, alpha_stable_conditions=hg_conds, alpha_stable=_verdict(hg_conds),
+        alpha_conditions=a_conds, stable_alpha_set=a_set, alpha_threshold_exact=a_thr,
+        alpha_threshold=None if a_thr is None else float(sp.N(a_thr, 30)))
+

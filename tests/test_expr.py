@@ -1,0 +1,588 @@
+"""Tests of the expression parser (flatnr.expr)."""
+from __future__ import annotations
+
+import math
+import random
+import sys
+import time
+from decimal import Decimal
+
+import pytest
+import sympy
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from flatnr.errors import ExpressionError
+from flatnr.expr import FUNCTIONS, RESERVED_NAMES, identifier_problem, parse_condition, parse_expression
+
+NAMES = ["x", "y", "z", "theta", "v", "m", "g", "M", "L", "px_d2"]
+SYMS = {n: sympy.Symbol(n) for n in NAMES}
+x, y, z, theta, v, m, g, M, L = (SYMS[n] for n in NAMES[:9])
+R = sympy.Rational
+
+
+def P(text: str) -> sympy.Expr:
+    return parse_expression(text, SYMS)
+
+
+def C(text: str) -> sympy.Basic:
+    return parse_condition(text, SYMS)
+
+
+def floats_in(expr: sympy.Basic) -> set:
+    return expr.atoms(sympy.Float)
+
+
+# ---------------------------------------------------------------- known parses
+
+KNOWN = [
+    ("v*cos(theta)", v * sympy.cos(theta)),
+    ("-m*g*sin(theta)/(M + m*sin(theta)**2)", -m * g * sympy.sin(theta) / (M + m * sympy.sin(theta) ** 2)),
+    ("1 + 2*3", sympy.Integer(7)),
+    ("x + y*z", x + y * z),
+    ("(x + y)*z", (x + y) * z),
+    ("x - y - z", x - y - z),
+    ("x / y / z", x / (y * z)),
+    ("x / y * z", x * z / y),
+    ("x - (y - z)", x - y + z),
+    ("-x**2", -(x**2)),
+    ("(-x)**2", x**2),
+    ("x**-2", x ** -2),
+    ("x**-y", x ** (-y)),
+    ("2**3**2", sympy.Integer(512)),
+    ("x**y**z", x ** (y**z)),
+    ("2**-3**2", R(1, 2**9)),
+    ("-2**2", sympy.Integer(-4)),
+    ("--x", x),
+    ("+x", x),
+    ("- + - x", x),
+    ("-x*y", -x * y),
+    ("2*-x", -2 * x),
+    ("x*y**2", x * y**2),
+    ("0.3", R(3, 10)),
+    ("1e-3", R(1, 1000)),
+    ("2.5E+2", sympy.Integer(250)),
+    ("1.", sympy.Integer(1)),
+    (".5", R(1, 2)),
+    ("0.1 + 0.2", R(3, 10)),
+    ("1e300", sympy.Integer(10) ** 300),
+    ("123456789012345678901234567890", sympy.Integer(123456789012345678901234567890)),
+    ("0.5*x", x / 2),
+    ("2*pi", 2 * sympy.pi),
+    ("sqrt(4)", sympy.Integer(2)),
+    ("2**0.5", sympy.sqrt(2)),
+    ("x**0.5", sympy.sqrt(x)),
+    ("hypot(x, y)", sympy.sqrt(x**2 + y**2)),
+    ("hypot(3, 4)", sympy.Integer(5)),
+    ("atan2(y, x)", sympy.atan2(y, x)),
+    ("abs(x) + sign(y)", sympy.Abs(x) + sympy.sign(y)),
+    ("exp(1)", sympy.E),
+    ("log(x)", sympy.log(x)),
+    ("tan(x) + asin(y) + acos(z) + atan(v)", sympy.tan(x) + sympy.asin(y) + sympy.acos(z) + sympy.atan(v)),
+    ("sinh(x) * cosh(y) - tanh(z)", sympy.sinh(x) * sympy.cosh(y) - sympy.tanh(z)),
+    ("min(x, y)", sympy.Min(x, y)),
+    ("max(x, y, z)", sympy.Max(x, y, z)),
+    ("max(x, 0)", sympy.Max(x, 0)),
+    ("min(1, 2, 0.5)", R(1, 2)),
+    ("max(x, x)", x),
+    ("if_else(x < 0, -x, x)", sympy.Piecewise((-x, x < 0), (x, True))),
+    ("if_else(x < 0 and y >= 1, 1, 2)", sympy.Piecewise((1, sympy.And(x < 0, y >= 1)), (2, True))),
+    ("if_else(1 < 2, x, y)", x),
+    (" \t x\n+\r\ny ", x + y),
+    ("px_d2 + L", SYMS["px_d2"] + L),
+    ("((((x))))", x),
+]
+
+
+@pytest.mark.parametrize("text, expected", KNOWN)
+def test_known_parses(text, expected):
+    result = P(text)
+    assert result == expected
+    assert not floats_in(result)
+
+
+CONDITIONS = [
+    ("x < 1", sympy.Lt(x, 1)),
+    ("x <= 1", sympy.Le(x, 1)),
+    ("x > 1", sympy.Gt(x, 1)),
+    ("x >= 1", sympy.Ge(x, 1)),
+    ("-1 < x < 1", sympy.And(sympy.Lt(-1, x), sympy.Lt(x, 1))),
+    ("0 <= x < y <= 2", sympy.And(sympy.Le(0, x), sympy.Lt(x, y), sympy.Le(y, 2))),
+    ("x < 1 and y > 2 or not z >= 3",
+     sympy.Or(sympy.And(sympy.Lt(x, 1), sympy.Gt(y, 2)), sympy.Not(sympy.Ge(z, 3)))),
+    ("x < 1 and (y > 2 or z > 3)", sympy.And(sympy.Lt(x, 1), sympy.Or(sympy.Gt(y, 2), sympy.Gt(z, 3)))),
+    ("not (x < 1 or y < 1)", sympy.Not(sympy.Or(sympy.Lt(x, 1), sympy.Lt(y, 1)))),
+    ("not not x < 1", sympy.Lt(x, 1)),
+    ("(x + 1)*2 < y**2", sympy.Lt(2 * (x + 1), y**2)),
+    ("((x < 1))", sympy.Lt(x, 1)),
+    ("abs(theta) < pi/2", sympy.Lt(sympy.Abs(theta), sympy.pi / 2)),
+    ("x < 0.1", sympy.Lt(x, R(1, 10))),
+    ("1 < 2", sympy.true),
+]
+
+
+@pytest.mark.parametrize("text, expected", CONDITIONS)
+def test_known_conditions(text, expected):
+    assert C(text) == expected
+
+
+def test_kinds_are_checked():
+    with pytest.raises(ExpressionError, match="expected an expression"):
+        P("x < 1")
+    with pytest.raises(ExpressionError, match="expected a condition"):
+        C("x + 1")
+    with pytest.raises(ExpressionError, match="needs a condition"):
+        P("if_else(x, 1, 2)")
+    with pytest.raises(ExpressionError, match="needs a condition"):
+        C("x and y < 1")
+    with pytest.raises(ExpressionError, match="needs an expression"):
+        C("(x < 1) < 2")
+    with pytest.raises(ExpressionError, match="needs an expression"):
+        P("1 + (x < 1)")
+
+
+def test_error_positions():
+    with pytest.raises(ExpressionError) as info:
+        P("x + thta")
+    assert info.value.position == 4
+    assert "did you mean 'theta'" in info.value.message
+    with pytest.raises(ExpressionError) as info:
+        P("sin(x) ^ 2")
+    assert info.value.position == 7
+
+
+def test_tables():
+    assert set(FUNCTIONS) == {"sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh",
+                              "exp", "log", "sqrt", "abs", "sign", "min", "max", "hypot", "if_else"}
+    assert set(FUNCTIONS) | {"pi", "e", "E", "I", "oo", "nan", "inf", "zoo", "S", "N"} <= RESERVED_NAMES
+
+
+def test_reserved_names_are_not_taken_from_symbols():
+    assert parse_expression("pi", {"pi": sympy.Symbol("pi")}) == sympy.pi
+    with pytest.raises(ExpressionError, match="undeclared name 'e'"):
+        parse_expression("e", {"e": sympy.Symbol("e")})
+
+
+def test_non_str_input_is_type_error():
+    with pytest.raises(TypeError):
+        parse_expression(b"x", SYMS)
+    with pytest.raises(TypeError):
+        parse_condition(None, SYMS)
+
+
+# ---------------------------------------------------------------- random trees vs. Python math
+
+VALUE_SYMS = ["x", "y", "z"]
+
+
+class Reject(Exception):
+    """A generated tree left the safe numeric range for these symbol values."""
+
+
+def checked(value: float) -> float:
+    if not math.isfinite(value) or abs(value) > 1e6:
+        raise Reject
+    return value
+
+
+def away_from_zero(value: float) -> float:
+    if abs(value) < 1e-6:
+        raise Reject
+    return value
+
+
+def literal(draw) -> tuple[str, object]:
+    k, scale = draw(st.integers(1, 999)), draw(st.integers(0, 3))
+    value = k / 10**scale
+    text = draw(st.sampled_from([format(Decimal(k).scaleb(-scale), "f"), f"{k}e-{scale}", f"{k}E-{scale}",
+                                 f"{Decimal(k).scaleb(-scale):E}"]))
+    return text, lambda env: value
+
+
+@st.composite
+def trees(draw, depth: int = 0, allow_if: bool = True):
+    """(text, fn(env) -> float) for a random expression tree; fn raises Reject outside safe ranges.
+
+    Inside the comparison of an if_else no if_else is generated (the parser refuses that).
+    """
+    text, fn = draw(tree_node(depth, allow_if))
+    return (f"({text})", fn) if draw(st.integers(0, 5)) == 0 else (text, fn)
+
+
+@st.composite
+def tree_node(draw, depth: int, allow_if: bool):
+    if depth >= 4 or draw(st.integers(0, 3)) == 0:
+        if draw(st.booleans()):
+            name = draw(st.sampled_from(VALUE_SYMS))
+            return name, lambda env: env[name]
+        if draw(st.integers(0, 5)) == 0:
+            return "pi", lambda env: math.pi
+        return literal(draw)
+    kinds = ["bin", "bin", "bin", "neg", "pow", "fn", "fn", "pos", "two", "minmax"] + ["ifelse"] * allow_if
+    kind = draw(st.sampled_from(kinds))
+    a_text, a = draw(trees(depth + 1, allow_if and kind != "ifelse"))
+    if kind == "neg":
+        return f"-({a_text})", lambda env: -a(env)
+    if kind == "pow":  # positive base (abs(.)+1 keeps it away from 0), small exponent
+        k = draw(st.sampled_from(["2", "3", "-1", "-2", "0.5", "(-0.5)", "-0.5", "1.5"]))
+        e = float(k.strip("()"))
+        return f"(abs({a_text}) + 1)**{k}", lambda env: checked((abs(a(env)) + 1) ** e)
+    if kind == "fn":
+        name, fn = draw(st.sampled_from([("sin", math.sin), ("cos", math.cos), ("atan", math.atan),
+                                         ("tanh", math.tanh), ("abs", abs)]))
+        return f"{name}({a_text})", lambda env: fn(a(env))
+    if kind == "pos":  # functions needing positive or bounded arguments, made safe by construction
+        name, fn = draw(st.sampled_from([
+            ("log(abs({}) + 1)", lambda t: math.log(abs(t) + 1)),
+            ("sqrt(abs({}))", lambda t: math.sqrt(abs(t))),
+            ("exp(sin({}))", lambda t: math.exp(math.sin(t))),
+            ("asin(tanh({}))", lambda t: math.asin(math.tanh(t))),
+            ("acos(cos({}))", lambda t: math.acos(math.cos(t))),
+            ("sinh(atan({}))", lambda t: math.sinh(math.atan(t))),
+            ("cosh(sin({}))", lambda t: math.cosh(math.sin(t))),
+            ("sign({})", lambda t: math.copysign(1.0, away_from_zero(t))),
+        ]))
+        return name.format(a_text), lambda env: fn(a(env))
+    b_text, b = draw(trees(depth + 1, allow_if and kind != "ifelse"))
+    if kind == "bin":
+        op = draw(st.sampled_from("+-*/"))
+        op = draw(st.sampled_from(["", " ", "\t"])) + op + draw(st.sampled_from(["", " ", "\n"]))
+        ops = {"+": lambda p, q: p + q, "-": lambda p, q: p - q, "*": lambda p, q: p * q,
+               "/": lambda p, q: p / away_from_zero(q)}
+        return f"({a_text}){op}({b_text})", lambda env: checked(ops[op.strip()](a(env), b(env)))
+    if kind == "two":
+        if draw(st.booleans()):
+            return f"atan2({a_text}, {b_text})", lambda env: math.atan2(away_from_zero(a(env)),
+                                                                        away_from_zero(b(env)))
+        return f"hypot({a_text}, {b_text})", lambda env: checked(math.hypot(a(env), b(env)))
+    if kind == "minmax":
+        name = draw(st.sampled_from(["min", "max"]))
+        return f"{name}({a_text}, {b_text})", lambda env: {"min": min, "max": max}[name](a(env), b(env))
+    c_text, c = draw(trees(depth + 1))
+    op = draw(st.sampled_from(["<", "<=", ">", ">="]))
+    compare = {"<": lambda p, q: p < q, "<=": lambda p, q: p <= q, ">": lambda p, q: p > q,
+               ">=": lambda p, q: p >= q}[op]
+
+    def if_else(env):
+        left, right = a(env), b(env)
+        away_from_zero(left - right)  # float and exact comparison agree away from the boundary
+        return c(env) if compare(left, right) else 0.5
+
+    return f"if_else({a_text} {op} {b_text}, {c_text}, 0.5)", if_else
+
+
+@st.composite
+def decorated(draw, text: str) -> str:
+    """Add random whitespace and redundant parentheses around a rendered tree."""
+    for _ in range(draw(st.integers(0, 2))):
+        text = f"({text})"
+    pieces = []
+    for ch in text:
+        pieces.append(ch)
+        if ch in "()," and draw(st.integers(0, 3)) == 0:
+            pieces.append(draw(st.sampled_from([" ", "  ", "\t", "\n"])))
+    return "".join(pieces)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(tree=trees(), env=st.fixed_dictionaries({n: st.floats(0.1, 3.0) for n in VALUE_SYMS}), data=st.data())
+def test_random_trees_match_python_math(tree, env, data):
+    text, fn = tree
+    try:
+        expected = fn(env)
+    except (Reject, ValueError, OverflowError, ZeroDivisionError):
+        assume(False)
+    text = data.draw(decorated(text))
+    result = parse_expression(text, SYMS)
+    assert not floats_in(result)
+    exact = {SYMS[n]: sympy.Rational(value) for n, value in env.items()}
+    got = float(result.subs(exact))
+    assert math.isclose(got, expected, rel_tol=1e-9, abs_tol=1e-9), (text, got, expected)
+
+
+# ---------------------------------------------------------------- robustness: arbitrary and mutated text
+
+def parses_or_raises_expression_error(text: str) -> None:
+    for parse in (parse_expression, parse_condition):
+        try:
+            result = parse(text, SYMS)
+        except ExpressionError:
+            continue
+        assert isinstance(result, sympy.Basic)
+        assert not floats_in(result)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.text(max_size=80))
+def test_arbitrary_text_only_raises_expression_error(text):
+    parses_or_raises_expression_error(text)
+
+
+GRAMMAR_ALPHABET = "xyz0123456789.eE+-*/()<>=, ^_sincotaqrlgpmhbdfw\t"
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.text(alphabet=GRAMMAR_ALPHABET, max_size=40))
+def test_grammar_like_text_only_raises_expression_error(text):
+    parses_or_raises_expression_error(text)
+
+
+VALID = [
+    "-m*g*sin(theta)/(M + m*sin(theta)**2)",
+    "v*cos(theta) + x**-2 - 2**3**2",
+    "if_else(-1 < x < 1 and not y > 2, hypot(x, y), max(x, y, 0.5))",
+    "atan2(y, x) * exp(-1e-3*z) / sqrt(abs(v) + 1)",
+    "-1 < x < 1 or (y >= 2 and z <= 3)",
+    "min(x, y)**2 + log(1 + x**2) - sign(z)*tanh(L)",
+]
+MUTATION_CHARS = st.sampled_from(list("()*+-/.,<>=^ 0129exyz_\x00é'\"[]{}@;") + ["**", "__", "sin(", "not "])
+
+
+@settings(max_examples=400, deadline=None)
+@given(text=st.sampled_from(VALID), data=st.data())
+def test_mutated_valid_text_only_raises_expression_error(text, data):
+    for _ in range(data.draw(st.integers(1, 4))):
+        i = data.draw(st.integers(0, len(text)))
+        if data.draw(st.booleans()) and text:
+            text = text[:i] + text[i + 1:]
+        else:
+            text = text[:i] + data.draw(MUTATION_CHARS) + text[i:]
+    parses_or_raises_expression_error(text)
+
+
+# ---------------------------------------------------------------- hostile inputs
+
+HOSTILE = [
+    ("__import__('os')", "__"),
+    ("__import__('os').system('ls')", "__"),
+    ("x.__class__", "'.'"),
+    ("().__class__.__bases__[0]", "empty parentheses"),
+    ("lambda: 1", "Python keyword"),
+    ("import os", "Python keyword"),
+    ("x if y else z", "Python syntax"),
+    ("2**10**10", "too large"),
+    ("9**9**9**9", "too large"),
+    ("10**400", "too large"),
+    ("(-10)**1001", "too large"),
+    ("0.5**5000", "too large"),
+    ("x**100000", "exponent"),
+    ("x**(10**10)", "exponent"),
+    ("(x**64)**64", "exponent"),
+    ("x**(100*pi)", "exponent"),
+    ("(sqrt(2)*10**150/7**178)**64", "too large"),
+    ("(" * 10000 + "x" + ")" * 10000, "too long"),
+    ("(" * 100 + "x" + ")" * 100, "nested too deeply"),
+    ("sin(" * 70 + "x" + ")" * 70, "nested too deeply"),
+    ("-" * 10000 + "x", "too long"),
+    ("-" * 100 + "x", "nested too deeply"),
+    ("not " * 100 + "x < 1", "nested too deeply"),
+    ("x**" * 100 + "x", "nested too deeply"),
+    ("x + " * 1500 + "x", "too long"),
+    ("1" * 31, "digits"),
+    ("1e999", "exponent"),
+    ("1e" + "9" * 4000, "exponent"),
+    ("9" * 30 + "e300", "too large"),
+    ("1e300*1e300", "too large"),
+    ("inf", "undeclared name 'inf'"),
+    ("nan", "undeclared name 'nan'"),
+    ("oo", "undeclared name 'oo'"),
+    ("I", "undeclared name 'I'"),
+    ("e", "undeclared name 'e'"),
+    ("1/0", "division by zero"),
+    ("x/(2-2)", "division by zero"),
+    ("x/(x-x)", "division by zero"),
+    ("0**-1", "division by zero"),
+    ("log(0)", "infinite"),
+    ("tan(pi/2)", "infinite"),
+    ("atan2(0, 0)", "infinite or undefined"),
+    ("sqrt(-1)", "complex"),
+    ("log(-1)", "complex"),
+    ("asin(2)", "complex"),
+    ("(-8)**(1/3)", "complex"),
+    ("exp(1000)", "too large"),
+    ("1/(sin(1)**2 + cos(1)**2 - 1)", "undefined"),
+    ("open('f')", "'open' is not allowed"),
+    ("eval(x)", "'eval' is not allowed"),
+    ("sine(x)", "did you mean 'sin'"),
+    ("x(2)", "not a function"),
+    ("sin", "call it with parentheses"),
+    ("x; y", "';'"),
+    ("x = 1", "'='"),
+    ("x == 1", "'=='"),
+    ("x != 1", "'!='"),
+    ("x[0]", "'['"),
+    ("{x}", "braces"),
+    ('"x"', "string literal"),
+    ("'x'", "string literal"),
+    ("x @ y", "'@'"),
+    ("x ^ 2", "use ** for powers"),
+    ("x // 2", "floor division"),
+    ("x % 2", "modulo"),
+    ("x & y", "and"),
+    ("sin()", "sin takes 1 argument, got 0"),
+    ("atan2(x)", "atan2 takes 2 arguments, got 1"),
+    ("hypot(x, y, z)", "hypot takes 2 arguments, got 3"),
+    ("if_else(x < 1, 2)", "if_else takes 3 arguments, got 2"),
+    ("min(x)", "at least 2"),
+    ("max(x,)", "unexpected ')'"),
+    ("if_else(if_else(x < 0, -x, x) < 1, 1, 2)", "inside the condition"),
+    ("θ + 1", "U+03B8"),
+    ("x\x00", "U+0000"),
+    ("\u200bx", "U+200B"),
+    ("ｘ", "U+FF58"),
+    ("x\u2212y", "U+2212"),
+    ("", "empty expression"),
+    ("   ", "empty expression"),
+    ("()", "empty parentheses"),
+    ("x)", "unmatched ')'"),
+    ("(x", "never closed"),
+    ("sin(x", "never closed"),
+    ("x,", "',' outside"),
+    ("x y", "missing operator"),
+    ("2x", "malformed number"),
+    ("1.2.3", "malformed number"),
+    ("x +", "unexpected end"),
+    ("* x", "unexpected '*'"),
+    ("True", "not an expression"),
+    ("False", "not an expression"),
+    ("None", "Python keyword"),
+    ("and", "needs a condition on its left"),
+    ("x < 1", "expected an expression"),
+    ("thta", "did you mean 'theta'"),
+    ("x" * 6000, "too long"),
+]
+
+
+@pytest.mark.parametrize("text, fragment", HOSTILE, ids=[repr(t[:30]) for t, _ in HOSTILE])
+def test_hostile_inputs(text, fragment):
+    start = time.perf_counter()
+    with pytest.raises(ExpressionError) as info:
+        parse_expression(text, SYMS)
+    elapsed = time.perf_counter() - start
+    assert fragment in str(info.value)
+    assert elapsed < 0.2, f"{elapsed:.3f} s"
+
+
+def test_six_thousand_character_expression_is_rejected():
+    text = " + ".join(f"{i}*x" for i in range(1000))
+    assert len(text) > 5000
+    with pytest.raises(ExpressionError, match="too long"):
+        parse_expression(text, SYMS)
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("x == 1", "'=='"), ("x != 1", "'!='"), ("x < 1 && y < 1", "use 'and'"), ("x", "expected a condition"),
+    ("not x", "needs a condition"), ("x < 1 and", "unexpected end"), ("x < 1 or True", "not an expression"),
+])
+def test_hostile_conditions(text, fragment):
+    with pytest.raises(ExpressionError, match=fragment):
+        parse_condition(text, SYMS)
+
+
+def test_nesting_limit_is_exactly_64_and_never_recursion_error():
+    for opener, closer in [("(", ")"), ("sin(", ")"), ("-", ""), ("x**", "")]:
+        assert parse_expression(opener * 64 + "x" + closer * 64, SYMS) is not None
+        with pytest.raises(ExpressionError, match="nested too deeply"):
+            parse_expression(opener * 65 + "x" + closer * 65, SYMS)
+    # the deepest Python stack per nesting level: every precedence level on the way down
+    level = "x + y * z ** -sin("
+    deep = level * 16 + "x" + ")" * 16
+    assert parse_expression(deep, SYMS) is not None
+
+
+def run_with_deep_stack(frames: int, fn):
+    if frames == 0:
+        return fn()
+    return run_with_deep_stack(frames - 1, fn)
+
+
+def stack_depth() -> int:
+    frame, depth = sys._getframe(), 0
+    while frame is not None:
+        frame, depth = frame.f_back, depth + 1
+    return depth
+
+
+def test_deep_caller_stack_gets_expression_error_not_recursion_error():
+    text = "(" * 64 + "x" + ")" * 64
+    spare = 40  # too few frames for 64 levels of nesting
+    with pytest.raises(ExpressionError, match="nested too deeply|recursion"):
+        run_with_deep_stack(sys.getrecursionlimit() - stack_depth() - spare, lambda: parse_expression(text, SYMS))
+
+
+# ---------------------------------------------------------------- performance
+
+def long_expression(offset: int) -> str:
+    """About 5000 characters of model-like terms with distinct coefficients (no sympy cache hits)."""
+    terms, i = [], offset
+    while True:
+        i += 1
+        term = f"v*cos(theta)*{i} - m*g*sin(theta)*{i % 7 + 1}.5/(M + m*sin(theta)**2)"
+        if len(" + ".join(terms + [term])) > 5000:
+            return " + ".join(terms)
+        terms.append(term)
+
+
+def test_long_valid_expression_is_fast():
+    parse_expression(long_expression(0), SYMS)  # warm sympy's caches and lazy imports
+    text = long_expression(1000)
+    assert 4500 < len(text) <= 5000
+    start = time.perf_counter()
+    parse_expression(text, SYMS)
+    assert time.perf_counter() - start < 0.1
+
+
+def random_short_expression(rng: random.Random, depth: int = 0) -> str:
+    if depth >= 2 or rng.random() < 0.3:
+        return rng.choice(["x", "y", "z", "theta", "v", "m", "g", "2", "0.5", "pi", "3e-1"])
+    r = rng.random()
+    if r < 0.5:
+        return f"{random_short_expression(rng, depth + 1)} {rng.choice('+-*/')} {random_short_expression(rng, depth + 1)}"
+    if r < 0.6:
+        return f"{random_short_expression(rng, depth + 1)}**{rng.choice(['2', '-1', '3'])}"
+    if r < 0.7:
+        return f"-{random_short_expression(rng, depth + 1)}"
+    name = rng.choice(["sin", "cos", "exp", "sqrt", "abs", "atan", "tanh", "log"])
+    return f"{name}({random_short_expression(rng, depth + 1)})"
+
+
+def test_thousand_short_expressions_are_fast():
+    rng = random.Random(12345)
+    texts = [random_short_expression(rng) for _ in range(1000)]
+    for text in texts[:50]:  # warm-up
+        parse_expression(text, SYMS)
+    start = time.perf_counter()
+    for text in texts:
+        try:
+            parse_expression(text, SYMS)
+        except ExpressionError:
+            pass  # e.g. log(0) or 1/(x - x); the point is the time
+    assert time.perf_counter() - start < 1.0
+
+
+# ---------------------------------------------------------------- identifier_problem
+
+@pytest.mark.parametrize("name", ["theta", "v_max", "L", "x1", "px", "px_d", "dx_dt", "a" * 64, "Theta_0"])
+def test_identifier_accepted(name):
+    assert identifier_problem(name) is None
+
+
+@pytest.mark.parametrize("name, fragment", [
+    ("for", "Python keyword"), ("lambda", "Python keyword"), ("match", "Python keyword"),
+    ("None", "Python keyword"), ("int", "C keyword"), ("double", "C keyword"), ("NULL", "C"),
+    ("main", "C"), ("sin", "function"), ("if_else", "function"), ("pi", "reserved"),
+    ("e", "reserved"), ("E", "reserved"), ("I", "reserved"), ("oo", "reserved"), ("nan", "reserved"),
+    ("inf", "reserved"), ("zoo", "reserved"), ("S", "reserved"), ("N", "reserved"),
+    ("__x", "double underscore"), ("x__y", "double underscore"), ("1x", "start with a letter"),
+    ("_x", "start with a letter"), ("px_d1", "derivative"), ("v_d12", "derivative"), ("a" * 65, "65 characters"),
+    ("naïve", "'ï'"), ("x-y", "'-'"), ("x y", "' '"), ("", "empty"), ("θ", "ASCII"),
+])
+def test_identifier_rejected(name, fragment):
+    problem = identifier_problem(name)
+    assert problem is not None and fragment in problem
+    assert "rename" in problem or "use" in problem or "shorten" in problem or "give" in problem
+
+
+def test_every_reserved_name_is_rejected():
+    for name in RESERVED_NAMES:
+        assert identifier_problem(name) is not None
