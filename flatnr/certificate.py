@@ -18,11 +18,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import casadi
 import numpy as np
 import sympy
 
-from .jets import split_jet
-from .region import parameter_point, sample_region
+from .casadi_bridge import to_casadi
+from .jets import jet, split_jet
+from .region import sample_region
 from .timeout import attempt
 
 TOLERANCE = 1e-10
@@ -35,7 +37,6 @@ class Residual:
     name: str
     proven: bool | None       # None: not attempted (no closed form)
     method: str               # "exact", "algebraic", "simplify" or "unproven"
-    numeric_max: float
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,8 @@ class _Algebraic:
         return self._opaque(e.func(*[self.conv(a) for a in e.args]))
 
     def _root(self, base):
+        # one symbol per radicand, whatever its printed form: (a + b)**2 + c and a**2 + 2*a*b + ... agree
+        base = sympy.expand(base)
         if base not in self.roots:
             s = sympy.Dummy("r")
             self.roots[base] = s
@@ -157,8 +160,16 @@ def prove_zero(expr: sympy.Expr, seconds: float = 5.0) -> str:
 
 # --- residual expressions --------------------------------------------------------------------
 
-def residual_expressions(t) -> list[tuple[str, str, sympy.Expr]]:
-    """(family, name, expr) of the symbolic residuals (a) and (b) of a closed-form transform."""
+def residual_expressions(t, symbolic: bool = False) -> list[tuple[str, str, sympy.Expr]]:
+    """(family, name, expr) of the residuals (a) and (b) of a closed-form transform.
+
+    With ``symbolic`` only the level-0 residuals h(phi(flag)) - y of (a) are
+    returned with (b): the higher levels of (a) follow from them by the chain
+    rule, because the input-derivative maps are defined as d^k/dt^k psi along
+    the flag (d/dt h(phi) = h_x(phi) d/dt phi = h_x(phi) f(phi, psi), and so on).
+    Proving them again would only repeat that argument at a much higher cost;
+    they are all checked numerically.
+    """
     model = t.model
     sub = dict(zip(model.x, t.state_map))
     sub.update(zip(model.u, t.input_map))
@@ -166,6 +177,8 @@ def residual_expressions(t) -> list[tuple[str, str, sympy.Expr]]:
     out = []
     for c in t.channels:
         for k, (sym, fwd) in enumerate(zip(c.flag, c.forward)):
+            if symbolic and k > 0:
+                break
             out.append(("forward", _flag_name(sym), fwd.xreplace(sub) - sym))
     from .flatness import flag_derivative
     D = flag_derivative(t.channels)
@@ -181,58 +194,11 @@ def _flag_name(sym: sympy.Symbol) -> str:
 
 # --- numeric -----------------------------------------------------------------------------------
 
-def _lambdify(symbols, exprs):
-    return sympy.lambdify(list(symbols), list(exprs), modules="numpy", cse=True)
-
-
-def _eval(fn, args, n):
-    with np.errstate(all="ignore"):
-        vals = fn(*args)
-    return np.array([np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in vals])
-
-
 def _rel(err: np.ndarray, ref: np.ndarray) -> float:
     if err.size == 0:
         return 0.0
     value = np.abs(err) / np.maximum(1.0, np.abs(ref))
     return float(np.max(np.where(np.isfinite(value), value, np.inf)))
-
-
-def numeric_check(t, points: int = 1000, seed: int = 0):
-    """(reverse error, per-residual numeric maxima) at ``points`` region samples."""
-    model = t.model
-    rng = np.random.default_rng(seed + 7)
-    jets = t.input_jets
-    sample = sample_region(model, points, rng, jets=jets)
-    params = parameter_point(model)
-    psyms = list(params)
-    pvals = [np.full(points, params[s]) for s in psyms]
-    xu = list(model.x) + list(model.u) + list(jets)
-    flags = [s for c in t.channels for s in c.flag]
-    fwd = _lambdify(xu + psyms, [e for c in t.channels for e in c.forward])
-    flag_vals = _eval(fwd, [sample[s] for s in xu] + pvals, points)
-    fvals = dict(zip(flags, flag_vals))
-    truth = np.array([sample[s] for s in model.x + model.u])
-    if t.closed_form:
-        rev = _lambdify(flags + psyms, list(t.state_map) + list(t.input_map))
-        got = _eval(rev, [fvals[s] for s in flags] + pvals, points)
-    residual_max = {}
-    if not t.closed_form:
-        solved, newton_residual = t.numeric.solve_batch(flag_vals.T)
-        got = solved.T
-        residual_max[("forward", "Newton residual")] = _rel(newton_residual, flag_vals.T)
-    err = got - truth
-    reverse_error = _rel(_wrap_angles(t, err), truth)
-    if t.closed_form:
-        ext = [s for s in t.extended_flag_symbols if s not in fvals]
-        ext_vals = _extended_flags(t, ext, sample, xu, psyms, pvals, points)
-        fvals.update(ext_vals)
-        allflags = flags + ext
-        for family, name, expr in residual_expressions(t):
-            fn = _lambdify(allflags + psyms, [expr])
-            val = _eval(fn, [fvals[s] for s in allflags] + pvals, points)[0]
-            residual_max[(family, name)] = _rel(val, np.zeros_like(val) + np.max(np.abs(flag_vals), axis=0))
-    return reverse_error, residual_max
 
 
 def _wrap_angles(t, err):
@@ -244,46 +210,108 @@ def _wrap_angles(t, err):
     return err
 
 
-def _extended_flags(t, ext, sample, xu, psyms, pvals, points):
-    """Values of flag entries above r_i (used by some jet maps), from the forward map."""
-    if not ext:
-        return {}
-    from .jets import derivative_map, jet, total_derivative
+class _NumericMaps:
+    """CasADi graphs of the forward map (to any flag order) and of the reverse map.
+
+    Everything numeric runs on CasADi (sympy's lambdify of the large maps took
+    most of the check's time); derivatives along the plant and along the flag
+    are ``jtimes`` on those graphs, so input-derivative maps need no symbolic work.
+    """
+
+    def __init__(self, t, extra: int):
+        model = t.model
+        values = model.parameter_values
+        top = max(c.order for c in t.channels) + extra
+        self.x = casadi.SX.sym("x", model.n)
+        self.jets = [casadi.SX.sym(f"u{k}", model.m) for k in range(top + 1)]
+        bind = {s: self.x[i] for i, s in enumerate(model.x)}
+        for k in range(top + 1):
+            bind.update({jet(u, k): self.jets[k][j] for j, u in enumerate(model.u)})
+        f = casadi.vertcat(*to_casadi([e.subs(values) for e in model.dynamics], bind))
+        z = casadi.vertcat(self.x, *self.jets[:-1])
+        zdot = casadi.vertcat(f, *self.jets[1:])
+        self.levels = []          # per channel: list of SX flag entries up to r_i + extra
+        for c in t.channels:
+            chain = to_casadi([e.subs(values) for e in c.forward], bind)
+            for _ in range(extra):
+                chain.append(casadi.jtimes(chain[-1], z, zdot))
+            self.levels.append(chain)
+        self.xu_in = casadi.vertcat(self.x, *self.jets)
+        self.flag_fn = casadi.Function("flag", [self.xu_in], [casadi.vertcat(*[e for ch in self.levels for e in ch])])
+        # reverse map in flag symbols (with entries up to r_i + extra)
+        self.y = [[casadi.SX.sym(f"y{i}_{k}") for k in range(c.order + extra + 1)] for i, c in enumerate(t.channels)]
+        ybind = {}
+        for c, ys in zip(t.channels, self.y):
+            for k, sym in enumerate(ys):
+                ybind[jet(c.output.name, k) if k else c.flag[0]] = sym
+        self.yvec = casadi.vertcat(*[e for ys in self.y for e in ys])
+        yshift = casadi.vertcat(*[e for ys in self.y for e in ys[1:] + [casadi.SX(0)]])
+        self.phi = casadi.vertcat(*to_casadi([e.subs(values) for e in t.state_map], ybind))
+        self.psi = casadi.vertcat(*to_casadi([e.subs(values) for e in t.input_map], ybind))
+        self.D = lambda e: casadi.jtimes(e, self.yvec, yshift)
+        jets_num = [self.psi]
+        for _ in range(top):
+            jets_num.append(self.D(jets_num[-1]))
+        # forward(reverse(y)): substitute x = phi(y), u^(k) = D^k psi(y) into the forward chains
+        subst = casadi.Function("fwd", [self.xu_in], [casadi.vertcat(*[e for ch in self.levels for e in ch])])
+        rev_xu = casadi.vertcat(self.phi, *jets_num)
+        self.fr_fn = casadi.Function("fr", [self.yvec], [subst(rev_xu) - self.yvec])
+        self.rev_fn = casadi.Function("rev", [self.yvec], [casadi.vertcat(self.phi, self.psi)])
+        fbind = casadi.Function("f", [self.xu_in], [f])
+        self.dyn_fn = casadi.Function("dyn", [self.yvec], [self.D(self.phi) - fbind(rev_xu)])
+        self.order_mask = np.array([k <= c.order for c, ys in zip(t.channels, self.y) for k in range(len(ys))])
+        self.top = top
+
+
+def numeric_check(t, points: int = 1000, seed: int = 0):
+    """(reverse error, forward error, dynamics error) at ``points`` samples of the operating region."""
     model = t.model
-    top = max(split_jet(s)[1] for s in ext) + 1
-    dmap = derivative_map(model.x, model.dynamics, model.u, top)
-    out = {}
-    for c in t.channels:
-        current = c.forward[-1]
-        k = c.order
-        while jet(c.output.name, k + 1) in ext:
-            current = total_derivative(current, dmap)
-            k += 1
-            syms = sorted(current.free_symbols, key=str)
-            missing = [s for s in syms if s not in sample and s not in psyms]
-            for s in missing:  # input derivatives above those sampled: any value is consistent
-                sample[s] = np.random.default_rng(k).uniform(-1.0, 1.0, points)
-            fn = _lambdify(syms, [current])
-            args = [sample[s] if s in sample else pvals[psyms.index(s)] for s in syms]
-            out[jet(c.output.name, k)] = _eval(fn, args, points)[0]
-    return out
+    rng = np.random.default_rng(seed + 7)
+    sample = sample_region(model, points, rng)
+    if not t.closed_form:
+        return _numeric_only(t, sample, rng, points)
+    extra = 1 + max((split_jet(s)[1] for s in t.input_jets), default=0)
+    maps = _NumericMaps(t, extra)
+    xu = np.vstack([np.array([sample[s] for s in model.x]), np.array([sample[s] for s in model.u]),
+                    rng.uniform(-1.0, 1.0, (model.m * maps.top, points))])
+    flags = np.array(maps.flag_fn.map(points)(xu))
+    truth = xu[: model.n + model.m]
+    got = np.array(maps.rev_fn.map(points)(flags))
+    reverse_error = _rel(_wrap_angles(t, got - truth), truth)
+    fr = np.array(maps.fr_fn.map(points)(flags))[maps.order_mask]
+    forward_error = _rel(fr, flags[maps.order_mask])
+    dyn = np.array(maps.dyn_fn.map(points)(flags))
+    dynamics_error = _rel(dyn, np.max(np.abs(flags), axis=0)[None, :] + 0 * dyn)
+    return reverse_error, forward_error, dynamics_error
+
+
+def _numeric_only(t, sample, rng, points):
+    model = t.model
+    jets = t.input_jets
+    values = model.parameter_values
+    syms = list(model.x) + list(model.u) + list(jets)
+    vec = casadi.SX.sym("z", len(syms))
+    bind = {s: vec[i] for i, s in enumerate(syms)}
+    fwd = casadi.Function("fwd", [vec], [casadi.vertcat(*to_casadi(
+        [e.subs(values) for c in t.channels for e in c.forward], bind))])
+    z = np.vstack([np.array([sample[s] for s in model.x + model.u]), rng.uniform(-1.0, 1.0, (len(jets), points))])
+    flags = np.array(fwd.map(points)(z))
+    solved, residual = t.numeric.solve_batch(flags.T)
+    truth = z[: model.n + model.m]
+    reverse_error = _rel(_wrap_angles(t, solved.T - truth), truth)
+    return reverse_error, _rel(residual, flags.T), 0.0
 
 
 def certify_transform(t, points: int = 1000, seed: int = 0, seconds: float = 5.0) -> Certificate:
-    """Run the numeric check and, for closed forms, prove every residual symbolically."""
-    reverse_error, residual_max = numeric_check(t, points, seed)
+    """Run the numeric check and, for closed forms, prove the residuals symbolically."""
+    reverse_error, forward_error, dynamics_error = numeric_check(t, points, seed)
     residuals = []
     if t.closed_form:
-        for family, name, expr in residual_expressions(t):
+        for family, name, expr in residual_expressions(t, symbolic=True):
             method = prove_zero(expr, seconds)
-            residuals.append(Residual(f"{family}: {name}", method != "unproven", method,
-                                      residual_max.get((family, name), float("nan"))))
+            residuals.append(Residual(f"{family}: {name}", method != "unproven", method))
         symbolic = all(r.proven for r in residuals)
     else:
         symbolic = None
-        residuals.append(Residual("forward: Newton residual", None, "unproven",
-                                  residual_max[("forward", "Newton residual")]))
-    fwd = [r.numeric_max for r in residuals if r.name.startswith("forward")]
-    dyn = [r.numeric_max for r in residuals if r.name.startswith("dynamics")]
-    return Certificate(tuple(residuals), points, reverse_error, max(fwd, default=0.0), max(dyn, default=0.0),
+    return Certificate(tuple(residuals), points, reverse_error, forward_error, dynamics_error,
                        TOLERANCE, symbolic)

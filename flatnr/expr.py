@@ -78,13 +78,14 @@ def _min_max(cls: type, pick: Callable) -> Callable[..., sympy.Expr]:
 
     ``sympy.Max(a, b, c, ...)`` compares every pair of arguments through the
     assumptions system (seconds for a few dozen symbols), so we only flatten,
-    drop duplicates and fold rational numbers, then build it unevaluated.
+    drop duplicates and fold the constants (by value), then build it unevaluated.
     """
     def build(*args: sympy.Expr) -> sympy.Expr:
         flat = [p for a in args for p in (a.args if isinstance(a, cls) else (a,))]
-        rest = list(dict.fromkeys(a for a in flat if not a.is_Rational))
-        numbers = [a for a in flat if a.is_Rational]
-        rest += [pick(numbers)] if numbers else []
+        rest = list(dict.fromkeys(a for a in flat if a.free_symbols))
+        constants = [a for a in flat if not a.free_symbols]
+        if constants:
+            rest.append(pick(constants, key=lambda a: float(a if a.is_Rational else _numeric(a))))
         return rest[0] if len(rest) == 1 else cls(*rest, evaluate=False)
     return build
 

@@ -241,13 +241,15 @@ def derive_transform(model: Model, timeout: float | None = 60.0, seed: int = 0,
         numeric = None
         state_map = input_map = None
         jet_maps: dict = {}
+        compensator = _compensator(model, channels)
         if solution.complete:
             state_map = tuple(nice(solution.solved[s]) for s in model.x)
             input_map = tuple(nice(solution.solved[s]) for s in model.u)
-            jet_maps = _jet_maps(model, channels, input_map, jets)
+            # symbolic maps only for the compensator's input derivatives (reported, and needed by
+            # controllers); the certificate differentiates psi numerically for the others
+            jet_maps = _jet_maps(model, channels, input_map, [s for s in compensator if split_jet(s)[1] > 0])
         else:
             numeric = NumericReverse.build(model, channels, jets)
-        compensator = _compensator(model, channels)
         transform = FlatTransform(
             model, True, "", structure, channels, state_map, input_map, jet_maps, compensator,
             solution.steps, solution.complete, numeric, derived_outputs=derived)
@@ -275,8 +277,9 @@ def _jet_maps(model: Model, channels, input_map, jets) -> dict:
     for u, psi in zip(model.u, input_map):
         current = psi
         for k in range(1, need.get(u.name, 0) + 1):
-            current = nice(D(current), seconds=1.0)
-            out[jet(u, k)] = current
+            current = D(current)
+            # only short maps are worth simplifying; long ones are for numeric use and proofs
+            out[jet(u, k)] = current = nice(current) if sympy.count_ops(current) < 300 else current
     return out
 
 

@@ -19,16 +19,20 @@ For a linear square plant ``x' = Ax + Bu, y = Cx`` the NR loop on
 ``z = [x; u]`` is ``Phi_alpha = [[A, B], [-alpha K, -alpha I]]`` with
 ``K = J(T)^-1 C e^{AT}`` and ``J(T) = C int_0^T e^{As} ds B``;
 :func:`linear_nr_loop` derives it and its polynomial exactly.
+
+Parameter sets (:func:`condition_set`) are unions of open intervals whose
+ends are exact real roots of the condition polynomials: radicals where sympy
+finds real ones (always for degree <= 2), ``CRootOf`` otherwise.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from functools import lru_cache
+from typing import Iterable, Sequence
 
 import sympy as sp
 
-from .routh import (RouthTable, condition_set, hurwitz_conditions, is_hurwitz,
-                    routh_table, to_exact, upper_threshold)
+from .routh import RouthTable, hurwitz_conditions, number_sign, routh_table, to_exact
 
 s = sp.Symbol("s")
 T = sp.Symbol("T", positive=True)
@@ -36,11 +40,146 @@ alpha = sp.Symbol("alpha", positive=True)
 sigma = sp.Symbol("sigma")
 beta = sp.Symbol("beta", positive=True)
 
-__all__ = ["s", "T", "alpha", "sigma", "beta", "dnrc_char_poly", "snrc_char_poly",
+__all__ = ["s", "T", "alpha", "sigma", "beta", "condition_set", "set_intervals",
+           "upper_threshold", "real_roots_in", "dnrc_char_poly", "snrc_char_poly",
            "nr_q_poly", "nr_p0_poly", "dnrc_scaled_poly", "snrc_scaled_poly",
            "ChannelStability", "analyse_channel", "per_order_results",
            "CoupledChannels", "analyse_coupled", "LinearNRLoop", "linear_nr_loop",
            "integrator_chain"]
+
+
+# ----------------------------------------------------------------------------
+# exact real roots and parameter sets
+# ----------------------------------------------------------------------------
+def sample_between(lo, hi) -> sp.Rational:
+    """A rational number strictly between ``lo`` and ``hi``."""
+    if lo == -sp.oo and hi == sp.oo:
+        return sp.S.Zero
+    if hi == sp.oo:
+        return sp.floor(approx(lo)) + 1
+    if lo == -sp.oo:
+        return sp.ceiling(approx(hi)) - 1
+    a, b = approx(lo), approx(hi)
+    if b - a > 1e-9 * (1 + abs(a)):
+        return sp.Rational((a + b) / 2)
+    return sp.Rational((sp.N(lo, 60) + sp.N(hi, 60)) / 2)
+
+
+@lru_cache(maxsize=4096)
+def _factor_real_roots(f: sp.Poly) -> tuple:
+    """Exact real roots of an irreducible factor: radicals if sympy finds
+    real ones, otherwise ``CRootOf``; floats only for irrational coefficients."""
+    if f.degree() <= 0:
+        return ()
+    if f.domain.is_QQ or f.domain.is_ZZ:
+        n_real = f.count_roots()
+        if n_real == 0:
+            return ()
+        if f.degree() <= 2:
+            return tuple(r for r in sp.roots(f, multiple=True) if r.is_real)
+        if f.degree() <= 4 and n_real < f.degree():   # all real: casus irreducibilis
+            found = [r for r in sp.roots(f, multiple=True)
+                     if not r.has(sp.I) and abs(sp.im(sp.N(r, 30))) < sp.Float("1e-20")]
+            if len(found) == n_real:
+                return tuple(found)
+        return tuple(f.real_roots())
+    if f.degree() <= 2:
+        return tuple(r for r in sp.roots(f, multiple=True) if sp.im(sp.N(r, 30)) == 0)
+    return tuple(sp.Float(sp.re(r), 30) for r in f.nroots(n=30) if abs(sp.im(r)) < 1e-25)
+
+
+@lru_cache(maxsize=4096)
+def approx(x: sp.Expr) -> float:
+    """Float value of a real number (cached: radicals and CRootOf are slow)."""
+    return float(x) if x.is_Rational else float(sp.re(sp.N(x, 20)))
+
+
+def is_less(a, b) -> bool:
+    """Exact ``a < b`` for distinct-or-equal real algebraic numbers (cheap first)."""
+    d = approx(b) - approx(a)
+    if abs(d) > 1e-9 * (1 + abs(approx(a))):
+        return d > 0
+    diff = b - a
+    if diff.is_zero or sp.simplify(diff) == 0:
+        return False
+    return bool(sp.N(diff, 60) > 0)
+
+
+@lru_cache(maxsize=4096)
+def _irreducible_factors(poly: sp.Poly) -> tuple:
+    return tuple(sp.Poly(f, poly.gens[0]) for f, _ in poly.factor_list()[1])
+
+
+def real_roots_in(poly: sp.Poly, lo, hi) -> list:
+    """Distinct real roots of ``poly`` strictly between ``lo`` and ``hi``."""
+    return [r for f in _irreducible_factors(poly) for r in _factor_real_roots(f)
+            if (lo == -sp.oo or is_less(lo, r)) and (hi == sp.oo or is_less(r, hi))]
+
+
+def _compile(cond, x: sp.Symbol):
+    """``(relation type, numerator Poly, denominator Poly)`` of ``lhs - rhs``."""
+    num, den = sp.fraction(sp.cancel(sp.together(cond.lhs - cond.rhs)))
+    return type(cond), sp.Poly(num, x), sp.Poly(den, x)
+
+
+def _holds(compiled, value) -> bool:
+    kind, num, den = compiled
+    d = number_sign(sp.sympify(num.eval(value))) * number_sign(sp.sympify(den.eval(value)))
+    return {sp.StrictGreaterThan: d > 0, sp.StrictLessThan: d < 0, sp.Unequality: d != 0}[kind]
+
+
+def condition_set(conditions: Iterable, x: sp.Symbol, domain: sp.Interval | None = None) -> sp.Set:
+    """Exact subset of ``domain`` (default ``(0, oo)``) where all conditions hold.
+
+    Every condition must be a relational between rational functions of ``x``
+    (as produced by :func:`hurwitz_conditions`).  The real zeros and poles of
+    all of them split the domain into open intervals on which each condition
+    has a constant truth value, decided at a rational sample point.  The
+    split points themselves are excluded, which is right for strict
+    conditions and ``!=``.
+
+    Returns
+    -------
+    sympy.Set
+        A union of open intervals with exact endpoints (radicals or CRootOf).
+    """
+    conditions = tuple(conditions)
+    domain = sp.Interval.open(0, sp.oo) if domain is None else domain
+    if any(c is sp.false for c in conditions):
+        return sp.EmptySet
+    if any(isinstance(c, (sp.GreaterThan, sp.LessThan, sp.Equality)) for c in conditions):
+        raise ValueError("condition_set handles strict inequalities and != only")
+    lo, hi = domain.inf, domain.sup
+    compiled = [_compile(c, x) for c in conditions if c is not sp.true]
+    cuts: list = []
+    for _, num, den in compiled:
+        for part in (num, den):
+            if part.degree() > 0:
+                cuts.extend(real_roots_in(part, lo, hi))
+    uniq: list = []
+    for r in sorted(cuts, key=approx):
+        if not uniq or is_less(uniq[-1], r):
+            uniq.append(r)
+    ends = [lo] + uniq + [hi]
+    pieces = [sp.Interval.open(a, b) for a, b in zip(ends, ends[1:])
+              if all(_holds(c, sample_between(a, b)) for c in compiled)]
+    return sp.Union(*pieces) if pieces else sp.EmptySet
+
+
+def set_intervals(st: sp.Set) -> list:
+    """The intervals of a union of intervals (empty list for the empty set)."""
+    if st is sp.EmptySet:
+        return []
+    return list(st.args) if isinstance(st, sp.Union) else [st]
+
+
+def upper_threshold(st: sp.Set):
+    """Infimum ``b`` with ``(b, oo)`` inside ``st`` (the left end of an
+    unbounded last interval); None if ``st`` is bounded above."""
+    ivals = set_intervals(st)
+    if not ivals or ivals[-1].sup != sp.oo:
+        return None
+    return ivals[-1].inf
 
 
 # ----------------------------------------------------------------------------

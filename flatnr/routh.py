@@ -3,7 +3,8 @@
 Released sympy has no Routh-Hurwitz routine; this module provides one that
 works with exact arithmetic (rationals, or rational functions of parameters),
 handles both classical special cases, and turns a symbolic table into
-simplified stability conditions and the exact parameter set satisfying them.
+simplified stability conditions (:func:`flatnr.nrpoly.condition_set` turns
+those into the exact parameter set).
 
 Arithmetic is carried out in a sympy polynomial domain (``QQ``,
 ``QQ(beta, ...)``, or ``EX`` as a last resort).  Field elements of
@@ -41,8 +42,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from fractions import Fraction
-from functools import lru_cache
-from numbers import Number
 from typing import Iterable, Sequence
 
 import sympy as sp
@@ -201,11 +200,11 @@ def _limit_sign(e: sp.Expr) -> int:
         for part in (num, den):
             terms = sp.Poly(part, EPS).terms()
             lead.append(min(terms, key=lambda t: t[0][0])[1])
-        return _number_sign(lead[0]) * _number_sign(lead[1])
-    return _number_sign(e)
+        return number_sign(lead[0]) * number_sign(lead[1])
+    return number_sign(e)
 
 
-def _number_sign(x: sp.Expr) -> int:
+def number_sign(x: sp.Expr) -> int:
     """Sign (-1, 0 or 1) of a real sympy number."""
     if x.is_zero:
         return 0
@@ -306,16 +305,12 @@ def routh_table(p, s: sp.Symbol | None = None) -> RouthTable:
 # fast numeric verdict
 # ----------------------------------------------------------------------------
 def _fraction(c) -> Fraction:
-    if isinstance(c, (Fraction, int)):
+    if isinstance(c, (Fraction, int, float)):
         return Fraction(c)
-    if isinstance(c, float):
-        return Fraction(c)
-    e = sp.sympify(c)
-    if e.is_Rational:
-        return Fraction(int(e.p), int(e.q))
-    if e.is_Float:
-        return Fraction(sp.Rational(e).p, sp.Rational(e).q)
-    raise TypeError(f"not a rational number: {c!r}")
+    e = to_exact(c)
+    if not e.is_Rational:
+        raise TypeError(f"not a rational number: {c!r}")
+    return Fraction(int(e.p), int(e.q))
 
 
 def is_hurwitz(p, s: sp.Symbol | None = None) -> bool:
@@ -417,7 +412,7 @@ def _coefficient_sign(g: sp.Expr) -> int:
         poly = sp.Poly(g, *syms, domain=sp.QQ)
     except (sp.PolificationFailed, sp.CoercionFailed, sp.GeneratorsNeeded):
         return 0
-    signs = {_number_sign(c) for c in poly.coeffs()}
+    signs = {number_sign(c) for c in poly.coeffs()}
     if len(signs) != 1:
         return 0
     nonvanishing = poly.coeff_monomial(1) != 0 or all(x.is_positive for x in syms)
@@ -427,7 +422,7 @@ def _coefficient_sign(g: sp.Expr) -> int:
 def _known_sign(f: sp.Expr, amap: dict) -> int:
     """+1 / -1 if ``f`` has that sign everywhere the assumptions allow, else 0."""
     if f.is_number:
-        return _number_sign(f)
+        return number_sign(f)
     free = f.free_symbols
     if len(free) == 1:
         x = next(iter(free))
@@ -436,11 +431,11 @@ def _known_sign(f: sp.Expr, amap: dict) -> int:
             poly = sp.Poly(f, x, domain=sp.QQ)
         except (sp.PolificationFailed, sp.CoercionFailed, sp.GeneratorsNeeded):
             poly = None
-        if poly is not None:
-            closed = x in amap and amap[x][3]
-            if _real_roots_in(poly, lo, hi) or (closed and poly.eval(amap[x][0] if lo != -sp.oo else hi) == 0):
-                return 0
-            return _number_sign(poly.eval(_sample(lo, hi)))
+        root = None if poly is None else _has_root_in(poly, lo, hi, bool(x in amap and amap[x][3]))
+        if root:
+            return 0
+        if root is False:
+            return number_sign(sp.sympify(poly.eval(_rational_between(lo, hi))))
     g = sp.expand(f.xreplace({x: v[2] for x, v in amap.items()}))
     quick = _coefficient_sign(g)
     if quick:
@@ -461,7 +456,7 @@ def _linear_form(f: sp.Expr, sign: int) -> sp.Basic:
         if poly.degree() == 1:
             a, b = poly.all_coeffs()
             bound = -b / a
-            up = (_number_sign(a) if a.is_number else 0) * sign
+            up = (number_sign(a) if a.is_number else 0) * sign
             if up > 0:
                 return sp.Gt(x, bound, evaluate=False)
             if up < 0:
@@ -494,7 +489,7 @@ def positivity_conditions(expr: sp.Expr, assumptions: Iterable = ()) -> tuple:
     sign, odd, even = 1, [], []
     for part in (num, den):
         coeff, factors = sp.factor_list(part)
-        s0 = _number_sign(coeff) if coeff.is_number else _known_sign(coeff, amap)
+        s0 = number_sign(coeff) if coeff.is_number else _known_sign(coeff, amap)
         if s0 == 0:
             factors = [(coeff, 1)] + list(factors)
         else:
@@ -552,144 +547,35 @@ def hurwitz_conditions(poly, s: sp.Symbol | None = None, assumptions: Iterable =
             if cond is sp.false:
                 return (sp.false,)
             out.setdefault(cond, None)
-    if not lead.is_number:                     # lead != 0 (implied for degree >= 1)
-        for cond in positivity_conditions(lead * lead, assumptions):
-            out.setdefault(cond, None)
-    return tuple(out)
+    if table.degree == 0:                      # a constant: only lead != 0
+        out = dict.fromkeys(positivity_conditions(lead * lead, assumptions))
+    return _drop_implied(tuple(out))
 
 
-# ----------------------------------------------------------------------------
-# exact parameter sets
-# ----------------------------------------------------------------------------
-def _sort_key(x) -> float:
-    return _approx(x) if x not in (sp.oo, -sp.oo) else float(x)
+def _drop_implied(conds: tuple) -> tuple:
+    """Drop ``f != 0`` when a strict inequality on a multiple of ``f`` is present."""
+    strict = [c.lhs - c.rhs for c in conds if isinstance(c, (sp.StrictGreaterThan, sp.StrictLessThan))]
+    def implied(c):
+        return isinstance(c, sp.Unequality) and any(sp.fraction(sp.cancel(g / c.lhs))[1].is_number
+                                                    for g in strict)
+    return tuple(c for c in conds if not implied(c))
 
 
-def _sample(lo, hi) -> sp.Rational:
-    """A rational number strictly between ``lo`` and ``hi``."""
-    if lo == -sp.oo and hi == sp.oo:
-        return sp.S.Zero
-    if hi == sp.oo:
-        return sp.floor(sp.N(lo, 30)) + 1
-    if lo == -sp.oo:
-        return sp.ceiling(sp.N(hi, 30)) - 1
-    return sp.Rational((sp.N(lo, 60) + sp.N(hi, 60)) / 2)
-
-
-@lru_cache(maxsize=4096)
-def _factor_real_roots(f: sp.Poly) -> tuple:
-    """Exact real roots of an irreducible factor: radicals if sympy finds
-    real ones, otherwise ``CRootOf``; floats only for irrational coefficients."""
-    if f.degree() <= 0:
-        return ()
-    if f.domain.is_QQ or f.domain.is_ZZ:
-        n_real = f.count_roots()
-        if n_real == 0:
-            return ()
-        if f.degree() <= 2:
-            return tuple(r for r in sp.roots(f, multiple=True) if r.is_real)
-        if f.degree() <= 4 and n_real < f.degree():   # all real: casus irreducibilis
-            found = [r for r in sp.roots(f, multiple=True)
-                     if not r.has(sp.I) and abs(sp.im(sp.N(r, 30))) < sp.Float("1e-20")]
-            if len(found) == n_real:
-                return tuple(found)
-        return tuple(f.real_roots())
-    if f.degree() <= 2:
-        return tuple(r for r in sp.roots(f, multiple=True) if sp.im(sp.N(r, 30)) == 0)
-    return tuple(sp.Float(sp.re(r), 30) for r in f.nroots(n=30) if abs(sp.im(r)) < 1e-25)
-
-
-@lru_cache(maxsize=4096)
-def _approx(x: sp.Expr) -> float:
-    """Float value of a real number (cached: radicals and CRootOf are slow)."""
-    return float(x) if x.is_Rational else float(sp.re(sp.N(x, 20)))
-
-
-def _is_less(a, b) -> bool:
-    """Exact ``a < b`` for distinct-or-equal real algebraic numbers (cheap first)."""
-    d = _approx(b) - _approx(a)
-    if abs(d) > 1e-9 * (1 + abs(_approx(a))):
-        return d > 0
-    diff = b - a
-    if diff.is_zero or sp.simplify(diff) == 0:
-        return False
-    return bool(sp.N(diff, 60) > 0)
-
-
-def _real_roots_in(poly: sp.Poly, lo, hi) -> list:
-    """Distinct real roots of ``poly`` strictly between ``lo`` and ``hi``."""
-    pts = []
-    for f, _ in poly.factor_list()[1]:
-        for r in _factor_real_roots(sp.Poly(f, poly.gens[0])):
-            if (lo == -sp.oo or _is_less(lo, r)) and (hi == sp.oo or _is_less(r, hi)):
-                pts.append(r)
-    return pts
-
-
-def _holds(cond, x: sp.Symbol, value) -> bool:
-    v = cond.subs(x, value)
-    if v in (sp.true, sp.false):
-        return bool(v)
-    if isinstance(v, sp.core.relational.Relational):
-        d = _number_sign(v.lhs - v.rhs)
-        return {sp.StrictGreaterThan: d > 0, sp.StrictLessThan: d < 0,
-                sp.GreaterThan: d >= 0, sp.LessThan: d <= 0,
-                sp.Unequality: d != 0, sp.Equality: d == 0}[type(v)]
-    raise ValueError(f"cannot evaluate condition {cond} at {x} = {value}")
-
-
-def condition_set(conditions: Iterable, x: sp.Symbol, domain: sp.Interval | None = None) -> sp.Set:
-    """Exact subset of ``domain`` (default ``(0, oo)``) where all conditions hold.
-
-    Every condition must be a relational between rational functions of ``x``
-    (as produced by :func:`hurwitz_conditions`).  The real zeros and poles of
-    all of them split the domain into open intervals on which each condition
-    has a constant truth value, decided at a rational sample point.  The
-    split points themselves are excluded, which is right for strict
-    conditions and ``!=``.
-
-    Returns
-    -------
-    sympy.Set
-        A union of open intervals with exact endpoints (radicals or CRootOf).
-    """
-    conditions = tuple(conditions)
-    domain = sp.Interval.open(0, sp.oo) if domain is None else domain
-    if any(c is sp.false for c in conditions):
-        return sp.EmptySet
-    if any(isinstance(c, (sp.GreaterThan, sp.LessThan, sp.Equality)) for c in conditions):
-        raise ValueError("condition_set handles strict inequalities and != only")
-    lo, hi = domain.inf, domain.sup
-    cuts: list = []
-    for c in conditions:
-        num, den = sp.fraction(sp.cancel(sp.together(c.lhs - c.rhs)))
-        for part in (num, den):
-            if x in part.free_symbols:
-                cuts.extend(_real_roots_in(sp.Poly(part, x), lo, hi))
-    uniq: list = []
-    for r in sorted(cuts, key=_sort_key):
-        if not uniq or _is_less(uniq[-1], r):
-            uniq.append(r)
-    ends = [lo] + uniq + [hi]
-    pieces = [sp.Interval.open(a, b) for a, b in zip(ends, ends[1:])
-              if all(_holds(c, x, _sample(a, b)) for c in conditions)]
-    return sp.Union(*pieces) if pieces else sp.EmptySet
-
-
-def set_intervals(st: sp.Set) -> list:
-    """The intervals of a union of intervals (empty list for the empty set)."""
-    if st is sp.EmptySet:
-        return []
-    return list(st.args) if isinstance(st, sp.Union) else [st]
-
-
-def upper_threshold(st: sp.Set, lo=sp.S.Zero):
-    """Infimum ``b`` with ``(b, oo)`` inside ``st``; None if there is none.
-
-    ``lo`` is returned when the whole ``(lo, oo)`` is in the set.
-    """
-    ivals = set_intervals(st)
-    if not ivals or ivals[-1].sup != sp.oo:
+def _has_root_in(poly: sp.Poly, lo, hi, closed: bool) -> bool | None:
+    """Whether ``poly`` vanishes in ``(lo, hi)`` (``[lo, hi]`` if closed), by
+    Sturm counts; None when an end is irrational."""
+    ends = [e for e in (lo, hi) if e not in (sp.oo, -sp.oo)]
+    if not all(e.is_Rational for e in ends):
         return None
-    b = ivals[-1].inf
-    return lo if b == lo else b
+    at_ends = sum(1 for e in ends if poly.eval(e) == 0)
+    if closed and at_ends:
+        return True
+    inside = poly.count_roots(None if lo == -sp.oo else lo, None if hi == sp.oo else hi)
+    return inside - at_ends > 0
+
+
+def _rational_between(lo, hi) -> sp.Rational:
+    """A rational point of ``(lo, hi)`` for rational or infinite ends."""
+    if lo == -sp.oo:
+        return sp.S.Zero if hi == sp.oo else hi - 1
+    return lo + 1 if hi == sp.oo else (lo + hi) / 2

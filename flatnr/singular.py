@@ -47,7 +47,10 @@ def _key(expr: sympy.Expr) -> sympy.Expr:
 
 
 def _original(flag_expr: sympy.Expr, forward: dict) -> sympy.Expr | None:
-    value = attempt(2.0, lambda: sympy.factor(sympy.simplify(flag_expr.xreplace(forward))), default=None)
+    substituted = flag_expr.xreplace(forward)
+    if sympy.count_ops(substituted) > 60:
+        return None  # too long to be a readable statement in x and u
+    value = attempt(1.0, lambda: sympy.factor(sympy.simplify(substituted)), default=None)
     if value is None:
         return None
     # v**2 = 0 is v = 0; drop positive factors
@@ -65,7 +68,7 @@ def singular_set(t):
     seen, out = set(), []
     for expr in maps:
         for cond, cause in _conditions(expr):
-            for factor in _factors(nice(cond, seconds=1.0)):
+            for factor in _factors(nice(cond, seconds=0.3) if sympy.count_ops(cond) < 80 else cond):
                 key = _key(factor)
                 if key in seen:
                     continue

@@ -128,6 +128,9 @@ def _equilibrate(J: np.ndarray, sweeps: int = 3) -> np.ndarray:
     scaling changes the row space's answer to "is e_j in it?".
     """
     J = J.copy()
+    # entries at round-off level are structural zeros (e.g. 5/88 - 2*5/176 evaluated in floating
+    # point); scaling would blow them up into spurious dependencies
+    J[np.abs(J) <= 1e-12 * max(np.max(np.abs(J), initial=0.0), 1e-300)] = 0.0
     for _ in range(sweeps):
         rows = np.linalg.norm(J, axis=1)
         J[rows > 0] /= rows[rows > 0, None]

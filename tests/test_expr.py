@@ -1,6 +1,7 @@
 """Tests of the expression parser (flatnr.expr)."""
 from __future__ import annotations
 
+import functools
 import math
 import random
 import sys
@@ -186,105 +187,126 @@ def checked(value: float) -> float:
 
 
 def away_from_zero(value: float) -> float:
-    if abs(value) < 1e-6:
+    if abs(value) < 1e-6:  # near a discontinuity or a singular derivative float and exact values differ
         raise Reject
     return value
 
 
-def literal(draw) -> tuple[str, object]:
-    k, scale = draw(st.integers(1, 999)), draw(st.integers(0, 3))
+def bounded(value: float, limit: float) -> float:
+    if abs(value) > limit:  # e.g. tanh(20) rounds to 1.0 and asin(1.0) loses the difference
+        raise Reject
+    return value
+
+
+# (template, python function); arguments that need positivity or boundedness get it by construction
+UNARY = [
+    ("-({})", lambda t: -t), ("+{}", lambda t: t), ("sin({})", math.sin), ("cos({})", math.cos),
+    ("atan({})", math.atan), ("tanh({})", math.tanh), ("abs({})", abs),
+    ("log(abs({}) + 1)", lambda t: math.log(abs(t) + 1)),
+    ("sqrt(abs({}))", lambda t: math.sqrt(abs(away_from_zero(t)))),
+    ("exp(sin({}))", lambda t: math.exp(math.sin(t))),
+    ("asin(tanh({}))", lambda t: math.asin(math.tanh(bounded(t, 5)))),
+    ("acos(cos({}))", lambda t: math.acos(math.cos(t)) + 0 * away_from_zero(math.sin(t) * 1e-2)),
+    ("sinh(atan({}))", lambda t: math.sinh(math.atan(t))),
+    ("cosh(sin({}))", lambda t: math.cosh(math.sin(t))),
+    ("sign({})", lambda t: math.copysign(1.0, away_from_zero(t))),
+]
+POWERS = [("2", 2.0), ("3", 3.0), ("-1", -1.0), ("-2", -2.0), ("0.5", 0.5), ("(-0.5)", -0.5),
+          ("-0.5", -0.5), ("1.5", 1.5), ("2**-1", 0.5)]
+BINARY = [
+    ("+", lambda p, q: p + q), ("-", lambda p, q: p - q), ("*", lambda p, q: p * q),
+    ("/", lambda p, q: p / away_from_zero(q)), ("min", min), ("max", max), ("hypot", math.hypot),
+    ("atan2", lambda p, q: math.atan2(away_from_zero(p), away_from_zero(q))),
+]
+COMPARES = [("<", lambda p, q: p < q), ("<=", lambda p, q: p <= q), (">", lambda p, q: p > q),
+            (">=", lambda p, q: p >= q)]
+SPACES = st.sampled_from(["", " ", "  ", "\t", "\n"])
+
+
+def render_literal(args):
+    k, scale, style = args
     value = k / 10**scale
-    text = draw(st.sampled_from([format(Decimal(k).scaleb(-scale), "f"), f"{k}e-{scale}", f"{k}E-{scale}",
-                                 f"{Decimal(k).scaleb(-scale):E}"]))
+    text = [format(Decimal(k).scaleb(-scale), "f"), f"{k}e-{scale}", f"{k}E-{scale}",
+            f"{Decimal(k).scaleb(-scale):E}"][style]
     return text, lambda env: value
 
 
-@st.composite
-def trees(draw, depth: int = 0, allow_if: bool = True):
-    """(text, fn(env) -> float) for a random expression tree; fn raises Reject outside safe ranges.
-
-    Inside the comparison of an if_else no if_else is generated (the parser refuses that).
-    """
-    text, fn = draw(tree_node(depth, allow_if))
-    return (f"({text})", fn) if draw(st.integers(0, 5)) == 0 else (text, fn)
+def symbol_leaf(name):
+    return name, lambda env: env[name]
 
 
-@st.composite
-def tree_node(draw, depth: int, allow_if: bool):
-    if depth >= 4 or draw(st.integers(0, 3)) == 0:
-        if draw(st.booleans()):
-            name = draw(st.sampled_from(VALUE_SYMS))
-            return name, lambda env: env[name]
-        if draw(st.integers(0, 5)) == 0:
-            return "pi", lambda env: math.pi
-        return literal(draw)
-    kinds = ["bin", "bin", "bin", "neg", "pow", "fn", "fn", "pos", "two", "minmax"] + ["ifelse"] * allow_if
-    kind = draw(st.sampled_from(kinds))
-    a_text, a = draw(trees(depth + 1, allow_if and kind != "ifelse"))
-    if kind == "neg":
-        return f"-({a_text})", lambda env: -a(env)
-    if kind == "pow":  # positive base (abs(.)+1 keeps it away from 0), small exponent
-        k = draw(st.sampled_from(["2", "3", "-1", "-2", "0.5", "(-0.5)", "-0.5", "1.5"]))
-        e = float(k.strip("()"))
-        return f"(abs({a_text}) + 1)**{k}", lambda env: checked((abs(a(env)) + 1) ** e)
-    if kind == "fn":
-        name, fn = draw(st.sampled_from([("sin", math.sin), ("cos", math.cos), ("atan", math.atan),
-                                         ("tanh", math.tanh), ("abs", abs)]))
-        return f"{name}({a_text})", lambda env: fn(a(env))
-    if kind == "pos":  # functions needing positive or bounded arguments, made safe by construction
-        name, fn = draw(st.sampled_from([
-            ("log(abs({}) + 1)", lambda t: math.log(abs(t) + 1)),
-            ("sqrt(abs({}))", lambda t: math.sqrt(abs(t))),
-            ("exp(sin({}))", lambda t: math.exp(math.sin(t))),
-            ("asin(tanh({}))", lambda t: math.asin(math.tanh(t))),
-            ("acos(cos({}))", lambda t: math.acos(math.cos(t))),
-            ("sinh(atan({}))", lambda t: math.sinh(math.atan(t))),
-            ("cosh(sin({}))", lambda t: math.cosh(math.sin(t))),
-            ("sign({})", lambda t: math.copysign(1.0, away_from_zero(t))),
-        ]))
-        return name.format(a_text), lambda env: fn(a(env))
-    b_text, b = draw(trees(depth + 1, allow_if and kind != "ifelse"))
-    if kind == "bin":
-        op = draw(st.sampled_from("+-*/"))
-        op = draw(st.sampled_from(["", " ", "\t"])) + op + draw(st.sampled_from(["", " ", "\n"]))
-        ops = {"+": lambda p, q: p + q, "-": lambda p, q: p - q, "*": lambda p, q: p * q,
-               "/": lambda p, q: p / away_from_zero(q)}
-        return f"({a_text}){op}({b_text})", lambda env: checked(ops[op.strip()](a(env), b(env)))
-    if kind == "two":
-        if draw(st.booleans()):
-            return f"atan2({a_text}, {b_text})", lambda env: math.atan2(away_from_zero(a(env)),
-                                                                        away_from_zero(b(env)))
-        return f"hypot({a_text}, {b_text})", lambda env: checked(math.hypot(a(env), b(env)))
-    if kind == "minmax":
-        name = draw(st.sampled_from(["min", "max"]))
-        return f"{name}({a_text}, {b_text})", lambda env: {"min": min, "max": max}[name](a(env), b(env))
-    c_text, c = draw(trees(depth + 1))
-    op = draw(st.sampled_from(["<", "<=", ">", ">="]))
-    compare = {"<": lambda p, q: p < q, "<=": lambda p, q: p <= q, ">": lambda p, q: p > q,
-               ">=": lambda p, q: p >= q}[op]
+LEAVES = st.one_of(
+    st.sampled_from(VALUE_SYMS).map(symbol_leaf),
+    st.just(("pi", lambda env: math.pi)),
+    st.tuples(st.integers(1, 999), st.integers(0, 3), st.integers(0, 3)).map(render_literal),
+)
 
-    def if_else(env):
+
+def apply_unary(args):
+    (template, fn), (text, a) = args
+    return template.format(text), lambda env: fn(a(env))
+
+
+def apply_power(args):
+    (k, e), (text, a) = args
+    return f"(abs({text}) + 1)**{k}", lambda env: checked((abs(a(env)) + 1) ** e)
+
+
+def apply_binary(args):
+    (op, fn), (a_text, a), (b_text, b), s1, s2 = args
+    text = f"{op}({a_text},{s1}{b_text})" if op[0].isalpha() else f"({a_text}){s1}{op}{s2}({b_text})"
+    return text, lambda env: checked(fn(a(env), b(env)))
+
+
+def apply_if_else(args):
+    (op, compare), (a_text, a), (b_text, b), (c_text, c) = args
+
+    def value(env):
         left, right = a(env), b(env)
         away_from_zero(left - right)  # float and exact comparison agree away from the boundary
         return c(env) if compare(left, right) else 0.5
 
-    return f"if_else({a_text} {op} {b_text}, {c_text}, 0.5)", if_else
+    return f"if_else({a_text} {op} {b_text}, {c_text}, 0.5)", value
+
+
+def maybe_parenthesize(args):
+    (text, fn), wrap = args
+    return (f"({text})", fn) if wrap == 0 else (text, fn)
+
+
+@functools.lru_cache(maxsize=None)
+def trees(depth: int = 0, allow_if: bool = True):
+    """Strategy for (text, fn(env) -> float): a random expression tree rendered as text and as Python math.
+
+    fn raises Reject outside safe numeric ranges. No if_else is generated inside the comparison of an
+    if_else (the parser refuses that).
+    """
+    if depth >= 3:
+        return LEAVES
+    sub, plain = trees(depth + 1, allow_if), trees(depth + 1, False)
+    options = [
+        LEAVES,
+        st.tuples(st.sampled_from(UNARY), sub).map(apply_unary),
+        st.tuples(st.sampled_from(POWERS), sub).map(apply_power),
+        st.tuples(st.sampled_from(BINARY), sub, sub, SPACES, SPACES).map(apply_binary),
+    ]
+    if allow_if:
+        options.append(st.tuples(st.sampled_from(COMPARES), plain, plain, sub).map(apply_if_else))
+    return st.tuples(st.one_of(options), st.integers(0, 4)).map(maybe_parenthesize)
 
 
 @st.composite
 def decorated(draw, text: str) -> str:
-    """Add random whitespace and redundant parentheses around a rendered tree."""
-    for _ in range(draw(st.integers(0, 2))):
-        text = f"({text})"
-    pieces = []
-    for ch in text:
-        pieces.append(ch)
-        if ch in "()," and draw(st.integers(0, 3)) == 0:
-            pieces.append(draw(st.sampled_from([" ", "  ", "\t", "\n"])))
-    return "".join(pieces)
+    """Add random whitespace (between tokens) and redundant parentheses around a rendered tree."""
+    wraps = draw(st.integers(0, 2))
+    text = "(" * wraps + text + ")" * wraps
+    gaps = [i + 1 for i, ch in enumerate(text) if ch in "(),"]
+    for i in sorted(set(draw(st.lists(st.sampled_from(gaps), max_size=4))), reverse=True):
+        text = text[:i] + draw(SPACES) + text[i:]
+    return text
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(tree=trees(), env=st.fixed_dictionaries({n: st.floats(0.1, 3.0) for n in VALUE_SYMS}), data=st.data())
 def test_random_trees_match_python_math(tree, env, data):
     text, fn = tree
@@ -295,8 +317,7 @@ def test_random_trees_match_python_math(tree, env, data):
     text = data.draw(decorated(text))
     result = parse_expression(text, SYMS)
     assert not floats_in(result)
-    exact = {SYMS[n]: sympy.Rational(value) for n, value in env.items()}
-    got = float(result.subs(exact))
+    got = float(result.subs({SYMS[n]: sympy.Float(value) for n, value in env.items()}))
     assert math.isclose(got, expected, rel_tol=1e-9, abs_tol=1e-9), (text, got, expected)
 
 

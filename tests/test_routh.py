@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from fractions import Fraction
+from functools import lru_cache
 
 import numpy as np
 import pytest
@@ -9,9 +10,9 @@ import sympy as sp
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from flatnr.routh import (EPS, condition_set, hurwitz_conditions, is_hurwitz,
-                          positivity_conditions, routh_table, set_intervals,
-                          upper_threshold)
+from flatnr.nrpoly import condition_set, set_intervals, upper_threshold
+from flatnr.routh import (EPS, hurwitz_conditions, is_hurwitz, positivity_conditions,
+                          routh_table)
 
 s = sp.Symbol("s")
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -224,8 +225,16 @@ def test_float_coefficients_against_numpy(mags, noise):
 def test_symbolic_conditions_agree_with_numeric_verdicts(a, b, c, kval):
     kq = sp.Rational(kval)
     assume(kq > 0)
-    k = sp.Symbol("k")
-    p = s**4 + a * s**3 + b * s**2 + k * s + c
-    st_k = condition_set(hurwitz_conditions(p, s, [k > 0]), k)
-    expected = is_hurwitz(sp.Poly(p.subs(k, kq), s))
+    st_k = _quartic_gain_set(a, b, c)
+    p = s**4 + a * s**3 + b * s**2 + _K * s + c
+    expected = is_hurwitz(sp.Poly(p.subs(_K, kq), s))
     assert bool(st_k.contains(kq)) == expected
+
+
+_K = sp.Symbol("k")
+
+
+@lru_cache(maxsize=None)
+def _quartic_gain_set(a, b, c):
+    p = s**4 + a * s**3 + b * s**2 + _K * s + c
+    return condition_set(hurwitz_conditions(p, s, [_K > 0]), _K)

@@ -1,0 +1,237 @@
+"""The CLI on malformed and hostile model files: exit code 2, a message, never a traceback.
+
+Every file in ``tests/bad_models/`` holds one mistake; ``tests/bad_models/EXPECTED.toml``
+maps each file name to a fragment its error message must contain. Validation
+fails before any flatness derivation starts, so each run takes milliseconds.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+
+import flatnr
+from flatnr.cli import main
+
+TESTS = Path(__file__).resolve().parent
+REPO = TESTS.parent
+BAD = TESTS / "bad_models"
+EXPECTED = tomllib.loads((BAD / "EXPECTED.toml").read_text(encoding="utf-8"))
+UNICYCLE = REPO / "models" / "unicycle.toml"
+TIME_LIMIT = 2.0
+
+# Files that expose loader bugs: the CLI crashes with a Python traceback instead of exit 2.
+KNOWN_BUGS = {
+    "deep_toml_nesting.toml": "loader: tomllib raises RecursionError on ~1000 nested arrays; "
+                              "load_model only catches TOMLDecodeError, so the CLI prints a traceback",
+    "huge_integer_parameter.toml": "loader._number: math.isfinite(<400-digit int>) raises OverflowError "
+                                   "(traceback instead of 'too large')",
+    "many_digit_integer.toml": "loader: tomllib raises ValueError (Python's 4300-digit int limit) for a "
+                               "5001-digit integer; not caught, so the CLI prints a traceback",
+}
+# A handful also run as a separate process through `python -m flatnr.cli`.
+SUBPROCESS_FILES = ["attribute_access.toml", "huge_power.toml", "deep_nesting.toml", "non_utf8.toml",
+                    "duplicate_key.toml", "missing_dynamics.toml", "deep_toml_nesting.toml"]
+
+
+def bad_files() -> list[str]:
+    return sorted(p.name for p in BAD.iterdir() if p.suffix == ".toml" and p.name != "EXPECTED.toml")
+
+
+def marked(names):
+    return [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=KNOWN_BUGS[n])) if n in KNOWN_BUGS
+            else n for n in names]
+
+
+def run_in_process(capsys, argv):
+    """Run ``flatnr.cli.main(argv)``; return (exit code, stdout, stderr, seconds)."""
+    start = time.perf_counter()
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse exits for --help, --version and usage errors
+        code = exc.code
+    elapsed = time.perf_counter() - start
+    out, err = capsys.readouterr()
+    return code, out, err, elapsed
+
+
+def run_process(*args, timeout=30):
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "flatnr.cli", *args], capture_output=True, text=True,
+                          cwd=REPO, timeout=timeout)
+    return proc, time.perf_counter() - start
+
+
+# ------------------------------------------------------------------ the bad_models folder
+
+def test_at_least_25_bad_models():
+    assert len(bad_files()) >= 25
+
+
+def test_expected_lists_exactly_the_bad_models():
+    assert sorted(EXPECTED) == bad_files()
+    assert all(isinstance(v, str) and v for v in EXPECTED.values())
+
+
+def test_known_bugs_are_bad_models():
+    assert set(KNOWN_BUGS) <= set(bad_files())
+    assert set(SUBPROCESS_FILES) <= set(bad_files())
+
+
+@pytest.mark.parametrize("name", marked(bad_files()))
+def test_check_bad_model_in_process(capsys, name):
+    path = str(BAD / name)
+    code, out, err, elapsed = run_in_process(capsys, ["check", path])
+    assert code == 2, err
+    assert out == ""
+    assert path in err
+    assert EXPECTED[name] in err
+    assert "Traceback" not in out + err
+    assert elapsed < TIME_LIMIT
+
+
+@pytest.mark.parametrize("name", marked(SUBPROCESS_FILES))
+def test_check_bad_model_subprocess(name):
+    path = str(BAD / name)
+    proc, elapsed = run_process("check", path)
+    assert "Traceback" not in proc.stdout + proc.stderr
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert proc.stdout == ""
+    assert path in proc.stderr
+    assert EXPECTED[name] in proc.stderr
+    # the time of a whole interpreter start (imports of sympy) is included here
+    assert elapsed < 2 * TIME_LIMIT
+
+
+def test_json_format_errors_also_go_to_stderr(capsys):
+    path = str(BAD / "attribute_access.toml")
+    code, out, err, _ = run_in_process(capsys, ["check", path, "--format", "json"])
+    assert (code, out) == (2, "")
+    assert path in err and "no attribute access" in err
+
+
+def test_several_problems_one_per_line(capsys, tmp_path):
+    path = tmp_path / "two.toml"
+    path.write_text('name = "m"\n[states]\nx = "a"\n[inputs]\nu = "b"\n[dynamics]\nx = "u.real"\n'
+                    '[controller]\nlaw = "pid"\n', encoding="utf-8")
+    code, out, err, _ = run_in_process(capsys, ["check", str(path)])
+    assert (code, out) == (2, "")
+    lines = err.strip().splitlines()
+    assert lines[0] == "flatnr check: error:"
+    assert len(lines) == 3
+    assert all(line.startswith(f"{path}: ") for line in lines[1:])
+
+
+# ------------------------------------------------------------------ file-level errors
+
+def test_missing_file(capsys, tmp_path):
+    path = str(tmp_path / "nope.toml")
+    code, out, err, _ = run_in_process(capsys, ["check", path])
+    assert (code, out) == (2, "")
+    assert path in err and "no such file" in err
+    assert "Traceback" not in err
+
+
+def test_directory(capsys, tmp_path):
+    code, out, err, _ = run_in_process(capsys, ["check", str(tmp_path)])
+    assert (code, out) == (2, "")
+    assert str(tmp_path) in err and "is a directory" in err
+
+
+def test_file_over_one_megabyte(capsys, tmp_path):
+    path = tmp_path / "big.toml"
+    path.write_text("# " + "x" * 1_000_001 + "\n", encoding="utf-8")
+    code, out, err, elapsed = run_in_process(capsys, ["check", str(path)])
+    assert (code, out) == (2, "")
+    assert str(path) in err and "limited to 1000000 bytes" in err
+    assert elapsed < TIME_LIMIT
+
+
+def test_missing_file_subprocess(tmp_path):
+    path = str(tmp_path / "nope.toml")
+    proc, _ = run_process("check", path)
+    assert proc.returncode == 2
+    assert path in proc.stderr and "no such file" in proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+
+
+def test_directory_subprocess(tmp_path):
+    proc, _ = run_process("check", str(tmp_path))
+    assert proc.returncode == 2
+    assert "is a directory" in proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+
+
+# ------------------------------------------------------------------ options and commands
+
+def test_version(capsys):
+    code, out, err, _ = run_in_process(capsys, ["--version"])
+    assert code == 0
+    assert out.strip() == f"flatnr {flatnr.__version__}"
+
+
+def test_version_subprocess():
+    proc, _ = run_process("--version")
+    assert proc.returncode == 0
+    assert proc.stdout.strip() == f"flatnr {flatnr.__version__}"
+
+
+def test_help(capsys):
+    code, out, _, _ = run_in_process(capsys, ["--help"])
+    assert code == 0
+    assert "usage: flatnr" in out and "check" in out
+
+
+def test_check_help(capsys):
+    code, out, _, _ = run_in_process(capsys, ["check", "--help"])
+    assert code == 0
+    assert "usage: flatnr check" in out
+    assert "--timeout" in out and "--format" in out
+
+
+def test_no_command_exits_2(capsys):
+    code, out, err, _ = run_in_process(capsys, [])
+    assert code == 2
+    assert "usage: flatnr" in out + err
+
+
+def test_no_command_subprocess():
+    proc, _ = run_process()
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("value, fragment", [("-1", "must be a positive finite number"),
+                                             ("0", "must be a positive finite number"),
+                                             ("inf", "must be a positive finite number"),
+                                             ("abc", "is not a number")])
+def test_bad_timeout_exits_2(capsys, value, fragment):
+    code, out, err, elapsed = run_in_process(capsys, ["check", str(UNICYCLE), "--timeout", value])
+    assert code == 2
+    assert out == ""
+    assert "--timeout" in err and fragment in err
+    assert "Traceback" not in err
+    assert elapsed < TIME_LIMIT
+
+
+def test_bad_timeout_subprocess():
+    proc, _ = run_process("check", "models/unicycle.toml", "--timeout", "-1")
+    assert proc.returncode == 2
+    assert "--timeout" in proc.stderr and "positive" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_bad_format_exits_2(capsys):
+    code, _, err, _ = run_in_process(capsys, ["check", str(UNICYCLE), "--format", "xml"])
+    assert code == 2
+    assert "--format" in err
+
+
+def test_unknown_command_exits_2(capsys):
+    code, _, err, _ = run_in_process(capsys, ["chekc", str(UNICYCLE)])
+    assert code == 2
+    assert "invalid choice" in err
