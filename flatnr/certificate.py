@@ -106,7 +106,7 @@ class _Algebraic:
 
     def _root(self, base):
         # one symbol per radicand, whatever its printed form: (a + b)**2 + c and a**2 + 2*a*b + ... agree
-        base = sympy.expand(base)
+        base = self.reduce(base)  # normal form modulo the relations known so far (trig included)
         if base not in self.roots:
             s = sympy.Dummy("r")
             self.roots[base] = s

@@ -177,12 +177,12 @@ class _Token(NamedTuple):
 
 _TOKEN_RE = re.compile(r"""
     (?P<space>[ \t\r\n]+)
-  | (?P<num>(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?)
+  | (?P<num>(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?)(?P<tail>[A-Za-z0-9_.]*)
   | (?P<name>[A-Za-z_][A-Za-z0-9_]*)
   | (?P<bad>==|!=|//|&&|\|\|)
   | (?P<op>\*\*|<=|>=|[-+*/(),<>])
-""", re.VERBOSE)
-_WORD_RE = re.compile(r"[A-Za-z0-9_.]*")
+  | (?P<char>.)
+""", re.VERBOSE | re.DOTALL)
 _ALLOWED = "allowed are numbers, names, + - * / **, < <= > >=, and, or, not, parentheses and commas"
 _REGION = "conditions describe operating regions, use < <= > >="
 _BAD_MESSAGES = {
@@ -204,25 +204,24 @@ _BAD_MESSAGES = {
 def _tokenize(text: str) -> list[_Token]:
     """Split ``text`` into tokens; the first problem becomes a "bad" token, raised when reached."""
     tokens: list[_Token] = []
-    pos = 0
-    while pos < len(text):
-        m = _TOKEN_RE.match(text, pos)
-        if m is None:
-            ch = text[pos]
-            message = _BAD_MESSAGES.get(ch, f"unexpected character {ch!r} (U+{ord(ch):04X}); {_ALLOWED}")
-            tokens.append(_Token("bad", ch, pos, message))
+    for m in _TOKEN_RE.finditer(text):
+        kind, word = m.lastgroup, m.group()
+        if kind == "space":
+            continue
+        if kind == "tail":  # a number, and the characters glued to it
+            if m.group("tail"):
+                tokens.append(_Token("bad", word, m.start(),
+                                     f"malformed number '{word[:40]}' (put * between a number and a name)"))
+                break
+            kind = "num"
+        elif kind == "char":
+            message = _BAD_MESSAGES.get(word, f"unexpected character {word!r} (U+{ord(word):04X}); {_ALLOWED}")
+            tokens.append(_Token("bad", word, m.start(), message))
             break
-        kind, pos = m.lastgroup, m.end()
-        if kind == "num" and _WORD_RE.match(text, pos).end() > pos:
-            word = m.group() + _WORD_RE.match(text, pos).group()
-            tokens.append(_Token("bad", word, m.start(),
-                                 f"malformed number '{word[:40]}' (put * between a number and a name)"))
+        elif kind == "bad":
+            tokens.append(_Token("bad", word, m.start(), _BAD_MESSAGES[word]))
             break
-        if kind == "bad":
-            tokens.append(_Token("bad", m.group(), m.start(), _BAD_MESSAGES[m.group()]))
-            break
-        if kind != "space":
-            tokens.append(_Token(kind, m.group(), m.start()))
+        tokens.append(_Token(kind, word, m.start()))
     tokens.append(_Token("end", "", len(text)))
     return tokens
 
@@ -270,7 +269,7 @@ def _rational_bits(factor: sympy.Expr) -> float:
 
 
 def _check_exponent(exp: sympy.Expr) -> None:
-    if abs(float(exp)) > MAX_EXPONENT:
+    if (abs(exp.p) > MAX_EXPONENT * exp.q) if exp.is_Rational else abs(float(exp)) > MAX_EXPONENT:
         raise ExpressionError(f"exponent {float(exp):.6g} is too large (|exponent| may be at most {MAX_EXPONENT} "
                               "unless the base is a number)")
 

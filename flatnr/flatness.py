@@ -85,6 +85,11 @@ class FlatTransform:
         return tuple(c.order for c in self.channels)
 
     @property
+    def extension_dimension(self) -> int:
+        """sum(r_i) - n: the number of compensator states a minimal dynamic extension needs."""
+        return sum(self.orders) - self.model.n
+
+    @property
     def outputs(self) -> tuple[Output, ...]:
         return tuple(c.output for c in self.channels)
 

@@ -10,7 +10,7 @@ generators (``point_to_point``, ``solve_flat_optimal``) work on flatnr models:
   with one array (y_i, y_i', ..., y_i^(r_i)) per flat output;
 * ``reverse(zflag, params)`` gives ``(x, u)`` from the closed-form maps, or from
   the numeric Newton reverse map when no closed form was found;
-* ``updfcn`` is the model's vector field, the outputs are the flat outputs.
+* ``updfcn`` is the model's vector field, ``outfcn`` the flat outputs h(x).
 
 All sympy maps are lambdified once, here, not per call.
 """
@@ -64,6 +64,15 @@ def to_flatsys(model: Model, params: Mapping[str, float] | None = None, transfor
     ValueError
         If ``params`` names a parameter the model does not have, or
         ``transform`` belongs to another model.
+
+    Notes
+    -----
+    The system's ``params`` are the nominal values updated by ``params``:
+    ``point_to_point`` and ``SystemTrajectory.eval`` pass them to ``forward``
+    and ``reverse`` whenever they are given no params of their own. The
+    dynamics and output functions ignore parameter names the model does not
+    have, because python-control gives every subsystem of an interconnection
+    the params of all of them.
     """
     from .flatness import derive_transform
 
@@ -74,15 +83,9 @@ def to_flatsys(model: Model, params: Mapping[str, float] | None = None, transfor
     values = _merge({q.name: float(q.value) for q in model.parameters}, params, names)
     forward = _forward(model, transform, values)
     reverse = _reverse(model, transform, values)
-    dynamics = _lambdify(model.x + model.u + model.p, model.dynamics)
-
-    def updfcn(t, x, u, params=None):
-        # python-control merges the params of every subsystem of an interconnection into one
-        # dict, so names of other systems are ignored here (forward/reverse reject them)
-        p = _merge(values, params, names, strict=False)
-        return dynamics(np.concatenate([_vector(x, model.n, "x"), _vector(u, model.m, "u"), _pvec(p, names)]))
-
-    return FlatSystem(forward, reverse, updfcn=updfcn, states=list(model.state_names),
+    updfcn = _io_function(model, model.dynamics, values)
+    outfcn = _io_function(model, [c.forward[0] for c in transform.channels], values)
+    return FlatSystem(forward, reverse, updfcn=updfcn, outfcn=outfcn, states=list(model.state_names),
                       inputs=list(model.input_names), outputs=[c.output.name for c in transform.channels],
                       name=model.name, params=dict(values))
 
@@ -129,6 +132,22 @@ def _lambdify(args: Sequence[sympy.Symbol], exprs: Sequence[sympy.Expr]) -> Call
     """A numpy function of one vector (``args`` in order) giving the vector of ``exprs``."""
     fn = sympy.lambdify(list(args), list(exprs), modules="numpy")
     return lambda vec: np.array(fn(*vec), dtype=float).reshape(-1)
+
+
+def _io_function(model: Model, exprs: Sequence[sympy.Expr], values: Mapping[str, float]):
+    """``f(t, x, u, params)`` for python-control: the model dynamics or the flat outputs h(x).
+
+    python-control hands every subsystem of an interconnection the union of all
+    subsystems' params, so names this model does not have are ignored here
+    (``forward`` and ``reverse``, called directly, reject them).
+    """
+    fn = _lambdify(model.x + model.u + model.p, exprs)
+    names = tuple(q.name for q in model.parameters)
+
+    def function(t, x, u, params=None):
+        p = _pvec(_merge(values, params, names, strict=False), names)
+        return fn(np.concatenate([_vector(x, model.n, "x"), _vector(u, model.m, "u"), p]))
+    return function
 
 
 def _forward(model: Model, transform, values: Mapping[str, float]):

@@ -79,7 +79,14 @@ def key_lines(text: str) -> dict[str, int]:
     """
     out: dict[str, int] = {}
     section = ""
+    in_string = False
     for number, line in enumerate(text.splitlines(), start=1):
+        quotes = line.count('"""') + line.count("'''")
+        if in_string:
+            in_string = quotes % 2 == 0
+            continue
+        if quotes % 2 == 1:
+            in_string = True  # the key on this line opens a multi-line string; its body is not TOML
         header = _HEADER.match(line)
         if header:
             section = header.group(1).replace(" ", "")
@@ -107,6 +114,10 @@ def load_model(path: str | os.PathLike) -> Model:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ModelError([Problem(source, "", f"not valid TOML: {exc}; fix the syntax at that line")]) from None
+    except ValueError as exc:  # e.g. Python's limit on the digits of an integer literal
+        raise ModelError([Problem(source, "", f"a value is too large to read ({exc}); use a smaller number")]) from None
+    except RecursionError:
+        raise ModelError([Problem(source, "", "arrays or tables are nested too deeply; flatten them")]) from None
     return model_from_dict(data, source=source, lines=key_lines(text))
 
 
@@ -168,12 +179,22 @@ def model_from_dict(data: Mapping[str, Any], source: str = "<python>",
     symbols = {s.name: s.symbol for s in states}
     symbols.update({i.name: i.symbol for i in inputs})
     symbols.update({p.name: p.symbol for p in parameters})
+    # names declared but rejected (invalid identifier, bad value) still parse, so that one mistake
+    # is reported once and not again as "undeclared name" wherever the name is used
+    for section in ("states", "inputs", "parameters"):
+        table = data.get(section)
+        for declared in table if isinstance(table, Mapping) else ():
+            if isinstance(declared, str) and declared not in symbols:
+                symbols[declared] = make_symbol(declared)
     input_symbols = {i.symbol for i in inputs}
 
-    dynamics = _dynamics(col, data.get("dynamics"), states, symbols)
+    declared_states = [k for k in data["states"]] if isinstance(data.get("states"), Mapping) else []
+    dynamics = _dynamics(col, data.get("dynamics"), states, symbols, declared_states)
     flat = _outputs(col, data, "flat_outputs", symbols, input_symbols, taken)
-    if flat and inputs and len(flat) != len(inputs):
-        col.add("flat_outputs", f"{len(flat)} flat outputs declared for {len(inputs)} inputs; "
+    n_flat = len(data["flat_outputs"]) if isinstance(data.get("flat_outputs"), Mapping) else 0
+    n_inputs = len(data["inputs"]) if isinstance(data.get("inputs"), Mapping) else 0
+    if n_flat and n_inputs and n_flat != n_inputs:
+        col.add("flat_outputs", f"{n_flat} flat outputs declared for {n_inputs} inputs; "
                 "a flat output has exactly one component per input")
     outputs = _outputs(col, data, "outputs", symbols, input_symbols, taken) or flat
     region = _region(col, data.get("assumptions"), symbols)
@@ -189,7 +210,10 @@ def model_from_dict(data: Mapping[str, Any], source: str = "<python>",
 # --- sections ------------------------------------------------------------------
 
 def _suggest(word: str, choices) -> str:
-    close = difflib.get_close_matches(word, list(choices), n=1)
+    choices = list(choices)
+    if len(choices) > 200:
+        return ""  # difflib is quadratic in practice; huge files get no suggestions
+    close = difflib.get_close_matches(word, choices, n=1)
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
@@ -227,6 +251,9 @@ def _table(col, value, key, required=True) -> Mapping[str, Any] | None:
 def _claim(col, taken: dict[str, str], section: str, name: str) -> bool:
     """Check a declared name is a valid identifier and not declared twice."""
     key = f"{section}.{name}"
+    if not isinstance(name, str):
+        col.add(key, f"names must be strings, got {_kind(name)}")
+        return False
     problem = identifier_problem(name)
     if problem:
         col.add(key, problem)
@@ -269,11 +296,12 @@ def _number(col, key, value, positive=False) -> float | None:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         col.add(key, f"must be a number, got {_kind(value)}")
         return None
-    if not math.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):
         col.add(key, f"must be finite, got {value}")
         return None
-    if abs(value) > 1e15:
-        col.add(key, f"{value} is too large (|value| <= 1e15)")
+    if abs(value) > 1e15:  # before any float conversion: math.isfinite overflows on huge TOML integers
+        col.add(key, f"{'a number with ' + str(len(str(abs(value)))) + ' digits' if isinstance(value, int) else value} "
+                "is too large (|value| <= 1e15)")
         return None
     if positive and value <= 0:
         col.add(key, f"must be positive, got {value}")
@@ -300,7 +328,7 @@ def exact_number(value: float) -> sympy.Rational:
     """The exact rational of a number's shortest decimal text (0.3 -> 3/10)."""
     if isinstance(value, int):
         return sympy.Integer(value)
-    return sympy.Rational(str(Decimal(repr(value))))
+    return sympy.Rational(str(Decimal(repr(float(value)))))
 
 
 def _parameters(col, value, taken) -> tuple[Parameter, ...]:
@@ -334,11 +362,11 @@ def _parse(col, key, text, symbols, condition=False):
         return None
 
 
-def _dynamics(col, value, states, symbols) -> tuple[sympy.Expr, ...]:
+def _dynamics(col, value, states, symbols, declared) -> tuple[sympy.Expr, ...]:
     table = _table(col, value, "dynamics")
     if table is None:
         return ()
-    names = {s.name for s in states}
+    names = {str(n) for n in declared}
     for key in table:
         if key not in names:
             col.add(f"dynamics.{key}", f"'{key}' is not a declared state{_suggest(key, names)}")

@@ -40,7 +40,7 @@ alpha = sp.Symbol("alpha", positive=True)
 sigma = sp.Symbol("sigma")
 beta = sp.Symbol("beta", positive=True)
 
-__all__ = ["s", "T", "alpha", "sigma", "beta", "condition_set", "set_intervals",
+__all__ = ["s", "T", "alpha", "sigma", "beta", "condition_set", "set_intervals", "clear_caches",
            "upper_threshold", "real_roots_in", "dnrc_char_poly", "snrc_char_poly",
            "nr_q_poly", "nr_p0_poly", "dnrc_scaled_poly", "snrc_scaled_poly",
            "ChannelStability", "analyse_channel", "per_order_results",
@@ -150,6 +150,9 @@ def condition_set(conditions: Iterable, x: sp.Symbol, domain: sp.Interval | None
     if any(isinstance(c, (sp.GreaterThan, sp.LessThan, sp.Equality)) for c in conditions):
         raise ValueError("condition_set handles strict inequalities and != only")
     lo, hi = domain.inf, domain.sup
+    extra = set().union(*[c.free_symbols for c in conditions]) - {x}
+    if extra:
+        raise ValueError(f"condition_set: conditions depend on {sorted(map(str, extra))} besides {x}")
     compiled = [_compile(c, x) for c in conditions if c is not sp.true]
     cuts: list = []
     for _, num, den in compiled:
@@ -164,6 +167,13 @@ def condition_set(conditions: Iterable, x: sp.Symbol, domain: sp.Interval | None
     pieces = [sp.Interval.open(a, b) for a, b in zip(ends, ends[1:])
               if all(_holds(c, sample_between(a, b)) for c in compiled)]
     return sp.Union(*pieces) if pieces else sp.EmptySet
+
+
+def clear_caches() -> None:
+    """Forget cached roots and factorizations (and sympy's cache), e.g. for timing."""
+    for f in (_factor_real_roots, approx, _irreducible_factors):
+        f.cache_clear()
+    sp.core.cache.clear_cache()
 
 
 def set_intervals(st: sp.Set) -> list:
@@ -301,11 +311,7 @@ class ChannelStability:
 
 def _verdict(conditions: tuple) -> bool | None:
     """True if no condition is left, False if one is false, else None."""
-    if not conditions:
-        return True
-    if sp.false in conditions:
-        return False
-    return None
+    return True if not conditions else (False if sp.false in conditions else None)
 
 
 def analyse_channel(r: int) -> ChannelStability:
@@ -325,7 +331,7 @@ def analyse_channel(r: int) -> ChannelStability:
     snrc_tab = routh_table(snrc_scaled)
     dnrc_scaled = dnrc_scaled_poly(r)
     tab = routh_table(dnrc_scaled, sigma)
-    conds = hurwitz_conditions(dnrc_scaled, sigma, [beta > 0])
+    conds = hurwitz_conditions(tab, sigma, [beta > 0])
     stable = condition_set(conds, beta, sp.Interval.open(0, sp.oo))
     thr = upper_threshold(stable)
     q = nr_q_poly(r)
@@ -429,7 +435,8 @@ class LinearNRLoop:
         ``char_poly = alpha Q + P0`` when affine (``Q`` None otherwise).
     high_gain_poly : sympy.Expr
         Coefficient of the top power ``alpha^m``; equals
-        ``det(sI - A + B K)``, the SNRC loop.
+        ``det(sI - A + B K)``, the SNRC loop.  As ``alpha -> oo``, ``n``
+        roots tend to its roots and ``m`` roots to ``-alpha``.
     alpha_stable_conditions : tuple
         Hurwitz conditions of ``high_gain_poly`` (symbols assumed positive
         only for ``T``).
@@ -511,13 +518,11 @@ def _exp_and_integral(A: sp.Matrix, horizon: sp.Expr, nilpotent: bool):
         e = sum((p * horizon ** k / sp.factorial(k) for k, p in enumerate(powers)), sp.zeros(n))
         w = sum((p * horizon ** (k + 1) / sp.factorial(k + 1) for k, p in enumerate(powers)), sp.zeros(n))
         return e, w
-    real = _real_form
-    e = (sp.Matrix(A) * horizon).exp().applyfunc(real)
+    e = (sp.Matrix(A) * horizon).exp().applyfunc(_real_form)
     if A.det() != 0:                           # int_0^T e^{As} ds = A^-1 (e^{AT} - I)
-        return e, (sp.Matrix(A).inv() * (e - sp.eye(n))).applyfunc(real)
+        return e, (sp.Matrix(A).inv() * (e - sp.eye(n))).applyfunc(_real_form)
     aug = sp.Matrix(sp.BlockMatrix([[A, sp.eye(n)], [sp.zeros(n), sp.zeros(n)]]))
-    big = (aug * horizon).exp().applyfunc(real)
-    return e, big[:n, n:]
+    return e, (aug * horizon).exp().applyfunc(_real_form)[:n, n:]
 
 
 def _real_form(x: sp.Expr) -> sp.Expr:
@@ -525,10 +530,6 @@ def _real_form(x: sp.Expr) -> sp.Expr:
     if x.has(sp.I) or x.has(sp.re) or x.has(sp.im):
         x = sp.expand_complex(x)
     return sp.cancel(sp.expand(x))
-
-
-def _only_numbers(expr: sp.Expr, allowed: set) -> bool:
-    return expr.free_symbols <= allowed
 
 
 def linear_nr_loop(A, B, C, T, alpha: sp.Symbol = alpha, s: sp.Symbol = s) -> LinearNRLoop:
@@ -579,7 +580,7 @@ def linear_nr_loop(A, B, C, T, alpha: sp.Symbol = alpha, s: sp.Symbol = s) -> Li
     high = coeffs[-1]
     t_pos = [horizon] if isinstance(horizon, sp.Symbol) else []
     hg_conds = hurwitz_conditions(high, s, t_pos)
-    numeric = _only_numbers(char, {s, alpha})
+    numeric = char.free_symbols <= {s, alpha}
     a_conds = a_set = a_thr = None
     if numeric:
         a_conds = hurwitz_conditions(sp.Poly(char, s), s, [alpha > 0])

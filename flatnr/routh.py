@@ -525,7 +525,8 @@ def hurwitz_conditions(poly, s: sp.Symbol | None = None, assumptions: Iterable =
 
     Parameters
     ----------
-    poly : sympy.Expr, sympy.Poly or coefficient sequence
+    poly : sympy.Expr, sympy.Poly, coefficient sequence or RouthTable
+        The leading coefficient is required non-zero (the degree is fixed).
     s : sympy.Symbol, optional
         The polynomial variable.
     assumptions : iterable
@@ -537,7 +538,7 @@ def hurwitz_conditions(poly, s: sp.Symbol | None = None, assumptions: Iterable =
         Simplified sympy relationals, duplicates and trivially true ones
         dropped; ``()`` means always Hurwitz, ``(sympy.false,)`` never.
     """
-    table = routh_table(poly, s)
+    table = poly if isinstance(poly, RouthTable) else routh_table(poly, s)
     if not table.regular:
         return (sp.false,)
     lead = table.first_column[0]
@@ -555,6 +556,7 @@ def hurwitz_conditions(poly, s: sp.Symbol | None = None, assumptions: Iterable =
 def _drop_implied(conds: tuple) -> tuple:
     """Drop ``f != 0`` when a strict inequality on a multiple of ``f`` is present."""
     strict = [c.lhs - c.rhs for c in conds if isinstance(c, (sp.StrictGreaterThan, sp.StrictLessThan))]
+
     def implied(c):
         return isinstance(c, sp.Unequality) and any(sp.fraction(sp.cancel(g / c.lhs))[1].is_number
                                                     for g in strict)
@@ -571,7 +573,7 @@ def _has_root_in(poly: sp.Poly, lo, hi, closed: bool) -> bool | None:
     if closed and at_ends:
         return True
     inside = poly.count_roots(None if lo == -sp.oo else lo, None if hi == sp.oo else hi)
-    return inside - at_ends > 0
+    return bool(inside - at_ends > 0)
 
 
 def _rational_between(lo, hi) -> sp.Rational:

@@ -56,7 +56,7 @@ def transform_dict(t) -> dict[str, Any]:
         "flat_outputs": [{"name": c.name, "expr": str(c.output.expr), "order": c.order} for c in t.channels],
         "flag": {c.name: [str(s) for s in c.flag] for c in t.channels},
         "forward_map": {str(s): str(e) for c in t.channels for s, e in zip(c.flag, c.forward)},
-        "dynamic_extension": [str(s) for s in t.compensator],
+        "dynamic_extension": {"dimension": t.extension_dimension, "compensator": [str(s) for s in t.compensator]},
         "closed_form": t.closed_form,
         "reverse_map": None,
         "singular_set": [{"flag": str(s.flag_expr), "original": None if s.original is None else str(s.original),
@@ -98,7 +98,8 @@ def format_text(t) -> str:
     for c in t.channels:
         lines.append(f"  {c.name:<{width}} = {show(c.output.expr)}    order r = {c.order}")
     if t.compensator:
-        lines.append("dynamic extension (compensator states): " + ", ".join(show(s) for s in t.compensator))
+        lines.append(f"dynamic extension: dimension sum(r) - n = {t.extension_dimension}; the flat state depends on "
+                     + ", ".join(show(s) for s in t.compensator) + " beyond the plant state (compensator states)")
     else:
         lines.append("dynamic extension: none (static feedback)")
     lines.append("flag: " + "; ".join(", ".join(show(s) for s in c.flag) for c in t.channels))

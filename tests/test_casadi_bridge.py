@@ -5,6 +5,7 @@ Python ``math`` where numpy's lambdify cannot compile the expression).
 """
 from __future__ import annotations
 
+from conftest import time_limit
 import itertools
 import math
 import operator
@@ -256,7 +257,7 @@ def test_deep_nested_sin_converts_fast():
         expr = sp.sin(expr, evaluate=False)
     start = time.perf_counter()
     f = casadi_function("deep", [("x", [X])], [("y", [expr])])
-    assert time.perf_counter() - start < 2.0
+    assert time.perf_counter() - start < time_limit(2.0)
     ref = 0.7
     for _ in range(5000):
         ref = math.sin(ref)
@@ -269,7 +270,7 @@ def test_deep_mixed_chain_converts_without_recursion_error():
         expr = sp.cos(sp.Add(expr, Y, evaluate=False), evaluate=False)
     start = time.perf_counter()
     value = to_casadi([expr], {X: ca.SX(0.3), Y: ca.SX(0.1)})[0]
-    assert time.perf_counter() - start < 2.0
+    assert time.perf_counter() - start < time_limit(2.0)
     ref = 0.3
     for _ in range(2500):
         ref = math.cos(ref + 0.1)
@@ -284,7 +285,7 @@ def test_sum_of_5000_terms_converts_fast():
     assert len(expr.args) == 5000
     start = time.perf_counter()
     f = casadi_function("big", [("v", [X, Y])], [("y", [expr])])
-    assert time.perf_counter() - start < 2.0
+    assert time.perf_counter() - start < time_limit(2.0)
     x, y = 0.9, 0.37
     parts = [i * x ** (i % 5) * math.sin(i * y) for i in range(1, 5001)]
     assert abs(float(f([x, y])) - math.fsum(parts)) <= 1e-13 * sum(map(abs, parts))
@@ -373,7 +374,7 @@ def test_lambdify_many_points_is_fast():
     f(pts[:10])
     start = time.perf_counter()
     out = f(pts)
-    assert time.perf_counter() - start < 1.0
+    assert time.perf_counter() - start < time_limit(1.0)
     assert_rel(out[:, 0], sp.lambdify(SYMS, expr, "numpy")(*pts.T))
 
 

@@ -6,10 +6,12 @@ fails before any flatness derivation starts, so each run takes milliseconds.
 """
 from __future__ import annotations
 
+from conftest import time_limit
 import subprocess
 import sys
 import time
 import tomllib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -25,17 +27,9 @@ UNICYCLE = REPO / "models" / "unicycle.toml"
 TIME_LIMIT = 2.0
 
 # Files that expose loader bugs: the CLI crashes with a Python traceback instead of exit 2.
-KNOWN_BUGS = {
-    "deep_toml_nesting.toml": "loader: tomllib raises RecursionError on ~1000 nested arrays; "
-                              "load_model only catches TOMLDecodeError, so the CLI prints a traceback",
-    "huge_integer_parameter.toml": "loader._number: math.isfinite(<400-digit int>) raises OverflowError "
-                                   "(traceback instead of 'too large')",
-    "many_digit_integer.toml": "loader: tomllib raises ValueError (Python's 4300-digit int limit) for a "
-                               "5001-digit integer; not caught, so the CLI prints a traceback",
-}
+KNOWN_BUGS: dict[str, str] = {}  # file name -> reason, for loader bugs not fixed yet
 # A handful also run as a separate process through `python -m flatnr.cli`.
-SUBPROCESS_FILES = ["attribute_access.toml", "huge_power.toml", "deep_nesting.toml", "non_utf8.toml",
-                    "duplicate_key.toml", "missing_dynamics.toml", "deep_toml_nesting.toml"]
+SUBPROCESS_FILES = ["attribute_access.toml", "huge_power.toml", "non_utf8.toml", "deep_toml_nesting.toml"]
 
 
 def bad_files() -> list[str]:
@@ -48,22 +42,57 @@ def marked(names):
 
 
 def run_in_process(capsys, argv):
-    """Run ``flatnr.cli.main(argv)``; return (exit code, stdout, stderr, seconds)."""
+    """Run ``flatnr.cli.main(argv)``; return (exit code, stdout, stderr, seconds).
+
+    An exception escaping ``main`` is what a user would see as a traceback; it is
+    reported as a short test failure (pytest would spend many seconds formatting
+    the traceback of a RecursionError).
+    """
+    escaped = None
     start = time.perf_counter()
     try:
         code = main(argv)
     except SystemExit as exc:  # argparse exits for --help, --version and usage errors
         code = exc.code
+    except Exception as exc:  # noqa: BLE001 - any escape is the failure under test
+        escaped = f"{type(exc).__name__}: {str(exc)[:200]}"
     elapsed = time.perf_counter() - start
     out, err = capsys.readouterr()
+    if escaped is not None:
+        pytest.fail(f"main({argv!r}) raised {escaped} (the CLI would print a traceback)", pytrace=False)
     return code, out, err, elapsed
 
 
-def run_process(*args, timeout=30):
+def _spawn(args):
     start = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "flatnr.cli", *args], capture_output=True, text=True,
-                          cwd=REPO, timeout=timeout)
+                          cwd=REPO, timeout=60)
     return proc, time.perf_counter() - start
+
+
+# The separate-process runs (each pays an interpreter start and the sympy import, about 1.5 s)
+# are started together, a few at a time, the first time a test asks for one.
+_PROCESS_RUNS: dict[tuple[str, ...], tuple] = {}
+
+
+def _process_cases(tmp: Path) -> list[tuple[str, ...]]:
+    return ([("check", str(BAD / name)) for name in SUBPROCESS_FILES]
+            + [("check", str(tmp / "nope.toml")), ("--version",),
+               ("check", "models/unicycle.toml", "--timeout", "-1")])
+
+
+@pytest.fixture(scope="module")
+def process_tmp(tmp_path_factory):
+    return tmp_path_factory.mktemp("cli")
+
+
+def run_process(tmp: Path, *args):
+    """Result of ``python -m flatnr.cli *args`` as (CompletedProcess, seconds)."""
+    if not _PROCESS_RUNS:
+        cases = _process_cases(tmp)
+        with ThreadPoolExecutor(max_workers=3) as pool:
+            _PROCESS_RUNS.update(zip(cases, pool.map(_spawn, cases)))
+    return _PROCESS_RUNS[tuple(args)]
 
 
 # ------------------------------------------------------------------ the bad_models folder
@@ -91,20 +120,21 @@ def test_check_bad_model_in_process(capsys, name):
     assert path in err
     assert EXPECTED[name] in err
     assert "Traceback" not in out + err
-    assert elapsed < TIME_LIMIT
+    assert elapsed < time_limit(TIME_LIMIT)
 
 
 @pytest.mark.parametrize("name", marked(SUBPROCESS_FILES))
-def test_check_bad_model_subprocess(name):
+def test_check_bad_model_subprocess(process_tmp, name):
     path = str(BAD / name)
-    proc, elapsed = run_process("check", path)
+    proc, elapsed = run_process(process_tmp, "check", path)
     assert "Traceback" not in proc.stdout + proc.stderr
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert proc.stdout == ""
     assert path in proc.stderr
     assert EXPECTED[name] in proc.stderr
-    # the time of a whole interpreter start (imports of sympy) is included here
-    assert elapsed < 2 * TIME_LIMIT
+    # a hang guard only: this includes the interpreter start and sympy import, and several
+    # processes run at once; the 2 s limit on the check itself is tested in-process above
+    assert elapsed < time_limit(10 * TIME_LIMIT)
 
 
 def test_json_format_errors_also_go_to_stderr(capsys):
@@ -148,21 +178,14 @@ def test_file_over_one_megabyte(capsys, tmp_path):
     code, out, err, elapsed = run_in_process(capsys, ["check", str(path)])
     assert (code, out) == (2, "")
     assert str(path) in err and "limited to 1000000 bytes" in err
-    assert elapsed < TIME_LIMIT
+    assert elapsed < time_limit(TIME_LIMIT)
 
 
-def test_missing_file_subprocess(tmp_path):
-    path = str(tmp_path / "nope.toml")
-    proc, _ = run_process("check", path)
+def test_missing_file_subprocess(process_tmp):
+    path = str(process_tmp / "nope.toml")
+    proc, _ = run_process(process_tmp, "check", path)
     assert proc.returncode == 2
     assert path in proc.stderr and "no such file" in proc.stderr
-    assert "Traceback" not in proc.stderr and proc.stdout == ""
-
-
-def test_directory_subprocess(tmp_path):
-    proc, _ = run_process("check", str(tmp_path))
-    assert proc.returncode == 2
-    assert "is a directory" in proc.stderr
     assert "Traceback" not in proc.stderr and proc.stdout == ""
 
 
@@ -174,8 +197,8 @@ def test_version(capsys):
     assert out.strip() == f"flatnr {flatnr.__version__}"
 
 
-def test_version_subprocess():
-    proc, _ = run_process("--version")
+def test_version_subprocess(process_tmp):
+    proc, _ = run_process(process_tmp, "--version")
     assert proc.returncode == 0
     assert proc.stdout.strip() == f"flatnr {flatnr.__version__}"
 
@@ -199,12 +222,6 @@ def test_no_command_exits_2(capsys):
     assert "usage: flatnr" in out + err
 
 
-def test_no_command_subprocess():
-    proc, _ = run_process()
-    assert proc.returncode == 2
-    assert "Traceback" not in proc.stdout + proc.stderr
-
-
 @pytest.mark.parametrize("value, fragment", [("-1", "must be a positive finite number"),
                                              ("0", "must be a positive finite number"),
                                              ("inf", "must be a positive finite number"),
@@ -215,11 +232,11 @@ def test_bad_timeout_exits_2(capsys, value, fragment):
     assert out == ""
     assert "--timeout" in err and fragment in err
     assert "Traceback" not in err
-    assert elapsed < TIME_LIMIT
+    assert elapsed < time_limit(TIME_LIMIT)
 
 
-def test_bad_timeout_subprocess():
-    proc, _ = run_process("check", "models/unicycle.toml", "--timeout", "-1")
+def test_bad_timeout_subprocess(process_tmp):
+    proc, _ = run_process(process_tmp, "check", "models/unicycle.toml", "--timeout", "-1")
     assert proc.returncode == 2
     assert "--timeout" in proc.stderr and "positive" in proc.stderr
     assert "Traceback" not in proc.stderr

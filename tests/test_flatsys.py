@@ -5,6 +5,7 @@ import warnings
 from dataclasses import replace
 from pathlib import Path
 
+import control as ct
 import control.flatsys as fs
 import numpy as np
 import pytest
@@ -91,6 +92,16 @@ def test_bicycle_dynamics_and_outputs(derived):
     np.testing.assert_allclose(sys.output(0.0, x, u), x[:2])
     # python-control merges the params of all subsystems of an interconnection: others are ignored
     np.testing.assert_allclose(sys.dynamics(0.0, x, u, params={"k_other": 1.0}), bicycle_rhs(x, u, 2.7))
+
+
+def test_works_inside_an_interconnection(derived):
+    _, sys = export(derived, "kinematic_bicycle")
+    # python-control hands each subsystem the params of all of them (here vref as well)
+    drive = ct.nlsys(None, lambda t, x, u, params: np.array([params["vref"], 0.0]), inputs=["e"],
+                     outputs=["v", "delta"], params={"vref": 5.0}, name="drive")
+    loop = ct.interconnect([sys, drive], inplist=["drive.e"], outlist=["kinematic_bicycle.px", "kinematic_bicycle.py"])
+    response = ct.input_output_response(loop, np.linspace(0.0, 1.0, 11), 0.0, [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(response.outputs[:, -1], [5.0, 0.0], rtol=1e-6, atol=1e-9)
 
 
 def test_bicycle_lane_change_point_to_point(derived):

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from flatnr.nrpoly import (T, alpha, analyse_channel, analyse_coupled, beta,
+from flatnr.nrpoly import (T, alpha, analyse_channel, analyse_coupled, beta, clear_caches,
                            dnrc_char_poly, dnrc_scaled_poly, integrator_chain,
                            linear_nr_loop, nr_p0_poly, nr_q_poly, per_order_results, s,
                            set_intervals, sigma, snrc_char_poly)
@@ -222,6 +222,17 @@ def test_relative_degree_one_output_alpha_range_against_numpy():
             assert ok == (a > 0.5)
 
 
+def test_symbolic_output_matrix():
+    c = sp.Symbol("c")
+    loop = linear_nr_loop([[0, 1], [0, 0]], [[0], [1]], [[1, c]], T)
+    assert sp.expand(loop.J[0, 0] - (T**2 / 2 + c * T)) == 0
+    assert loop.alpha_stable is None and loop.stable_alpha_set is None
+    conds = loop.alpha_stable_conditions
+    for cval, tval in [(1, 1), (-1, 1), (sp.Rational(-1, 4), 1), (-2, 1), (sp.Rational(1, 3), 2)]:
+        q = sp.Poly(loop.high_gain_poly.subs({c: cval, T: tval}), s)
+        assert all(bool(cond.subs({c: cval, T: tval})) for cond in conds) == is_hurwitz(q)
+
+
 def test_linear_loop_errors():
     with pytest.raises(ValueError, match="singular"):
         linear_nr_loop([[0, 1], [0, 0]], [[0], [1]], [[0, 0]], 1)
@@ -252,6 +263,7 @@ def test_three_channel_plant_polynomial_in_alpha():
 # (5) timing
 # ---------------------------------------------------------------------------
 def test_timing_per_order(capsys):
+    clear_caches()                                          # measure from cold caches
     t0 = time.perf_counter()
     out = [analyse_channel(r) for r in range(1, 9)]
     elapsed = time.perf_counter() - t0
@@ -262,6 +274,7 @@ def test_timing_per_order(capsys):
 
 
 def test_timing_coupled_channels(capsys):
+    clear_caches()
     t0 = time.perf_counter()
     good = analyse_coupled((2, 3, 4), 7)
     bad = analyse_coupled((2, 3, 4), 5)

@@ -122,6 +122,14 @@ def test_conditions_third_order_gain():
     assert hurwitz_conditions(s**3 + 3 * s**2 + 2 * s + k, s, [k > 7]) == (sp.false,)
 
 
+def test_conditions_accept_a_table_and_sets_reject_other_symbols():
+    k, a = sp.Symbol("k"), sp.Symbol("a")
+    table = routh_table(s**3 + 3 * s**2 + 2 * s + k, s)
+    assert hurwitz_conditions(table, assumptions=[k > 0]) == (sp.Lt(k, 6),)
+    with pytest.raises(ValueError):
+        condition_set((sp.Gt(k - a, 0),), k)
+
+
 def test_conditions_general_cubic():
     a, b, c = sp.symbols("a b c", positive=True)
     assert hurwitz_conditions(s**3 + a * s**2 + b * s + c, s) == (sp.Gt(a * b - c, 0),)

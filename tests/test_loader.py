@@ -1,0 +1,1273 @@
+"""Tests of flatnr.loader: TOML model files and dictionaries to validated models.
+
+Every validation rule of the model-file contract (DESIGN.md section 3) is checked
+with the key of the problem and a fragment of its message. Validation never runs
+the flatness derivation, so these tests are fast.
+"""
+from __future__ import annotations
+
+from conftest import time_limit
+import re
+import time
+from pathlib import Path
+
+import pytest
+import sympy
+
+from flatnr.errors import ModelError, Problem
+from flatnr.loader import MAX_FILE_BYTES, build_model, key_lines, load_model, model_from_dict
+from flatnr.model import Model
+
+# A valid two-state, two-input model; tests edit it by text replacement.
+BASE = '''name = "base"
+description = "a valid model the tests break one piece at a time"
+
+[states]
+x = "position [m]"
+v = "velocity [m/s]"
+
+[inputs]
+a = { description = "acceleration [m/s^2]", min = -1.0, max = 1.0 }
+b = { description = "bias [m/s]", min = -2.0, max = 2.0 }
+
+[parameters]
+k = { value = 0.5, description = "gain [-]" }
+
+[dynamics]
+x = "v + b"
+v = "k*a"
+
+[flat_outputs]
+y1 = "x"
+y2 = "v"
+
+[controller]
+law = "dnrc"
+horizon = 0.2
+alpha = 20.0
+dt = 0.01
+'''
+
+LINE = re.compile(r" \(line (\d+)\)$")
+
+
+def write(tmp_path: Path, text: str, name: str = "model.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def problems_of(tmp_path: Path, text: str) -> tuple[Problem, ...]:
+    path = write(tmp_path, text)
+    with pytest.raises(ModelError) as info:
+        load_model(path)
+    for p in info.value.problems:
+        assert p.source == str(path)
+        assert str(p).startswith(f"{path}: ")
+    return info.value.problems
+
+
+def bare(key: str) -> str:
+    """The key without its ' (line N)' suffix."""
+    return LINE.sub("", key)
+
+
+def line_of(problem: Problem) -> int | None:
+    found = LINE.search(problem.key)
+    return int(found.group(1)) if found else None
+
+
+def only(problems, key: str) -> Problem:
+    """The single problem with the bare ``key``."""
+    matches = [p for p in problems if bare(p.key) == key]
+    assert len(matches) == 1, [str(p) for p in problems]
+    return matches[0]
+
+
+def check(tmp_path, text, key, fragment, count: int | None = 1) -> Problem:
+    """Load ``text``; assert one problem at ``key`` whose message contains ``fragment``."""
+    problems = problems_of(tmp_path, text)
+    problem = only(problems, key)
+    assert fragment in problem.message, str(problem)
+    if count is not None:
+        assert len(problems) == count, [str(p) for p in problems]
+    return problem
+
+
+def sub(old: str, new: str, text: str = BASE) -> str:
+    assert text.count(old) == 1, old
+    return text.replace(old, new)
+
+
+def drop_section(name: str, text: str = BASE) -> str:
+    """Remove the [name] header and its entries."""
+    return re.sub(rf"\[{name}\]\n(?:[^\[\n].*\n)*\n?", "", text)
+
+
+def test_base_model_is_valid(tmp_path):
+    model = load_model(write(tmp_path, BASE))
+    assert isinstance(model, Model)
+    assert (model.name, model.n, model.m) == ("base", 2, 2)
+
+
+# ------------------------------------------------------------------ sections
+
+@pytest.mark.parametrize("wrong, right", [("dinamics", "dynamics"), ("state", "states"),
+                                          ("controler", "controller"), ("flat_output", "flat_outputs")])
+def test_unknown_section_suggests(tmp_path, wrong, right):
+    problem = check(tmp_path, BASE + f"\n[{wrong}]\nfoo = 1\n", wrong, "unknown section")
+    assert f"did you mean '{right}'?" in problem.message
+    assert "allowed: name, description, states" in problem.message
+
+
+def test_unknown_top_level_key(tmp_path):
+    check(tmp_path, 'author = "me"\n' + BASE, "author", "unknown section")
+
+
+def test_unknown_section_without_close_match(tmp_path):
+    problem = check(tmp_path, BASE + "\n[zzzz]\n", "zzzz", "unknown section")
+    assert "did you mean" not in problem.message
+
+
+def test_missing_name(tmp_path):
+    check(tmp_path, sub('name = "base"\n', ""), "name", 'missing; add name = "..."')
+
+
+@pytest.mark.parametrize("section", ["states", "inputs", "dynamics"])
+def test_missing_required_section(tmp_path, section):
+    text = drop_section(section)
+    if section == "states":
+        text = drop_section("dynamics", text)  # dynamics of undeclared states would be a second mistake
+    problems = problems_of(tmp_path, text)
+    problem = only(problems, section)
+    assert f"missing section; add a [{section}] table" in problem.message
+
+
+def test_missing_optional_sections_is_fine(tmp_path):
+    text = drop_section("controller", drop_section("flat_outputs", drop_section("parameters", BASE)))
+    text = text.replace("k*a", "a")
+    model = load_model(write(tmp_path, text))
+    assert model.parameters == () and model.flat_outputs == () and model.outputs == ()
+    assert model.controller.law == "dnrc" and model.controller.alpha == (20.0,)
+
+
+@pytest.mark.parametrize("section", ["states", "inputs", "dynamics"])
+def test_empty_required_table(tmp_path, section):
+    text = f'name = "m"\n[states]\n[inputs]\n[dynamics]\n'
+    problems = problems_of(tmp_path, text)
+    assert "is empty; declare at least one entry" in only(problems, section).message
+
+
+def test_empty_file(tmp_path):
+    problems = problems_of(tmp_path, "")
+    assert {p.key for p in problems} == {"name", "states", "inputs", "dynamics"}
+
+
+# ------------------------------------------------------------------ types
+
+def test_string_where_table_expected(tmp_path):
+    text = 'name = "m"\nstates = "x"\ninputs = ["a"]\ndynamics = 3\n'
+    problems = problems_of(tmp_path, text)
+    assert "must be a table, got a string" in only(problems, "states").message
+    assert "must be a table, got an array" in only(problems, "inputs").message
+    assert "must be a table, got an integer" in only(problems, "dynamics").message
+
+
+def test_table_where_string_expected(tmp_path):
+    check(tmp_path, sub('name = "base"', 'name = { value = "base" }'), "name", "must be a string, got a table")
+    check(tmp_path, sub('v = "k*a"', 'v = { expr = "k*a" }'), "dynamics.v",
+          "must be an expression string, got a table")
+    check(tmp_path, sub('description = "a valid model the tests break one piece at a time"',
+                        'description = ["a", "b"]'), "description", "must be a string, got an array")
+
+
+def test_number_where_string_expected(tmp_path):
+    check(tmp_path, sub('v = "k*a"', "v = 3"), "dynamics.v", "must be an expression string, got an integer")
+    check(tmp_path, sub('x = "position [m]"', "x = 1.5"), "states.x",
+          "must be a description string or a table, got a number")
+    check(tmp_path, sub('x = "position [m]"', "x = { description = 2 }"), "states.x.description",
+          "must be a string, got an integer")
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ("min = -1.0", "min = true", "inputs.a.min"),
+    ("max = 1.0", "max = false", "inputs.a.max"),
+    ("value = 0.5", "value = true", "parameters.k.value"),
+    ("horizon = 0.2", "horizon = true", "controller.horizon"),
+    ("dt = 0.01", "dt = true", "controller.dt"),
+    ("alpha = 20.0", "alpha = true", "controller.alpha"),
+])
+def test_bool_is_not_a_number(tmp_path, old, new, key):
+    # a rejected parameter is also "undeclared" in the dynamics (see test_one_mistake_one_problem)
+    count = None if key.startswith("parameters") else 1
+    check(tmp_path, sub(old, new), key, "must be a number, got a boolean", count=count)
+
+
+def test_string_is_not_a_number(tmp_path):
+    check(tmp_path, sub("max = 1.0", 'max = "1.0"'), "inputs.a.max", "must be a number, got a string")
+
+
+def test_date_is_not_a_number(tmp_path):
+    check(tmp_path, sub("horizon = 0.2", "horizon = 1979-05-27"), "controller.horizon", "must be a number")
+
+
+def test_unknown_entry_keys(tmp_path):
+    check(tmp_path, sub("min = -1.0", "mn = -1.0"), "inputs.a.mn", "unknown key (did you mean 'min'?)")
+    check(tmp_path, sub('x = "position [m]"', 'x = { description = "p", unit = "m" }'), "states.x.unit",
+          "unknown key; allowed: description")
+    check(tmp_path, sub("value = 0.5", "value = 0.5, vlaue = 1"), "parameters.k.vlaue", "did you mean 'value'?")
+
+
+# ------------------------------------------------------------------ states and dynamics
+
+def test_state_without_dynamics(tmp_path):
+    check(tmp_path, sub('v = "k*a"\n', ""), "dynamics", "missing the time derivative of state 'v'; add v =")
+
+
+def test_dynamics_of_undeclared_state(tmp_path):
+    problem = check(tmp_path, sub('v = "k*a"\n', 'v = "k*a"\nvv = "a"\n'), "dynamics.vv",
+                    "'vv' is not a declared state")
+    assert "did you mean 'v'?" in problem.message
+
+
+def test_dynamics_follow_declaration_order(tmp_path):
+    model = load_model(write(tmp_path, sub('x = "v + b"\nv = "k*a"', 'v = "k*a"\nx = "v + b"')))
+    a, b, k, v = (model.symbols[n] for n in "abkv")
+    assert model.dynamics == (v + b, k * a)
+
+
+# ------------------------------------------------------------------ names
+
+@pytest.mark.parametrize("name, fragment", [
+    ("for", "'for' is a Python keyword"),
+    ("class", "'class' is a Python keyword"),
+    ("__x", "contains a double underscore"),
+    ("px_d1", "ends in _d<digits>, which is reserved for derivative symbols"),
+    ("sin", "'sin' is a function of the expression language"),
+    ("atan2", "'atan2' is a function of the expression language"),
+    ("int", "'int' is a C keyword or standard C name"),
+    ("double", "C keyword"),
+    ("main", "C keyword or standard C name"),
+    ("NULL", "C keyword or standard C name"),
+    ("e", "'e' is a reserved constant name"),
+    ("pi", "reserved constant name"),
+    ("_x", "does not start with a letter"),
+    ('"1x"', "does not start with a letter"),
+    ('"x y"', "use only ASCII letters, digits and underscores"),
+    ('"θ"', "use only ASCII letters, digits and underscores"),
+    ('""', "the name is empty"),
+    ("a" * 65, "is 65 characters long (limit 64)"),
+])
+def test_invalid_identifier(tmp_path, name, fragment):
+    bare_name = name.strip('"')
+    text = sub('b = { description = "bias [m/s]"', f'{name} = {{ description = "bias [m/s]"')
+    text = sub('x = "v + b"', 'x = "v"', text)
+    problems = problems_of(tmp_path, text)
+    problem = only(problems, f"inputs.{bare_name}")
+    assert fragment in problem.message, str(problem)
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ('v = "velocity [m/s]"', 'v = "velocity [m/s]"\nfor = "loop"', "states.for"),
+    ('k = { value = 0.5, description = "gain [-]" }', 'k = { value = 0.5 }\nint = 3', "parameters.int"),
+    ('y2 = "v"', 'sin = "v"', "flat_outputs.sin"),
+], ids=["states", "parameters", "flat_outputs"])
+def test_invalid_identifier_in_every_section(tmp_path, old, new, key):
+    problems = problems_of(tmp_path, sub(old, new))
+    assert "rename it" in only(problems, key).message
+
+
+def test_invalid_model_name(tmp_path):
+    check(tmp_path, sub('name = "base"', 'name = "my model"'), "name", "model name 'my model' contains ' '")
+    check(tmp_path, sub('name = "base"', 'name = "int"'), "name", "model name 'int' is a C keyword")
+
+
+@pytest.mark.parametrize("old, new, key, where", [
+    ("[parameters]\n", "[parameters]\nx = 1.0\n", "parameters.x", "[states]"),
+    ("[parameters]\n", "[parameters]\na = 1.0\n", "parameters.a", "[inputs]"),
+    ('y1 = "x"', 'k = "x"', "flat_outputs.k", "[parameters]"),
+    ('y1 = "x"', 'v = "x"', "flat_outputs.v", "[states]"),
+])
+def test_duplicate_names_across_sections(tmp_path, old, new, key, where):
+    # a rejected flat output also changes the flat-output count (see test_one_mistake_one_problem)
+    count = None if key.startswith("flat_outputs") else 1
+    problem = check(tmp_path, sub(old, new), key, "is already declared in " + where, count=count)
+    assert "every name must be unique" in problem.message
+
+
+def test_tracked_output_may_reuse_flat_output_name(tmp_path):
+    model = load_model(write(tmp_path, BASE + '\n[outputs]\ny1 = "x"\n'))
+    assert [o.name for o in model.outputs] == ["y1"]
+    check(tmp_path, BASE + '\n[outputs]\na = "x"\n', "outputs.a", "'a' is already declared in [inputs]")
+
+
+# ------------------------------------------------------------------ inputs and parameters
+
+@pytest.mark.parametrize("lo, hi", [("1.0", "1.0"), ("2.0", "-2.0")])
+def test_input_min_not_below_max(tmp_path, lo, hi):
+    problem = check(tmp_path, sub("min = -1.0, max = 1.0", f"min = {lo}, max = {hi}"), "inputs.a",
+                    "must be less than max")
+    assert f"min ({float(lo):g})" in problem.message
+
+
+def test_input_bounds_optional(tmp_path):
+    model = load_model(write(tmp_path, sub("min = -1.0, max = 1.0", "min = -1.0")))
+    assert (model.inputs[0].min, model.inputs[0].max) == (-1.0, None)
+
+
+@pytest.mark.parametrize("value, fragment", [("inf", "must be finite"), ("-inf", "must be finite"),
+                                             ("nan", "must be finite"), ("1e16", "too large"),
+                                             ("-2e15", "too large"), ("1e300", "too large")])
+def test_nonfinite_or_huge_parameter(tmp_path, value, fragment):
+    check(tmp_path, sub("value = 0.5", f"value = {value}"), "parameters.k.value", fragment, count=None)
+
+
+@pytest.mark.parametrize("value, fragment", [("inf", "must be finite"), ("nan", "must be finite"),
+                                             ("1e16", "too large")])
+def test_nonfinite_or_huge_input_bound(tmp_path, value, fragment):
+    check(tmp_path, sub("max = 1.0", f"max = {value}"), "inputs.a.max", fragment)
+
+
+def test_largest_allowed_parameter(tmp_path):
+    model = load_model(write(tmp_path, sub("value = 0.5", "value = 1e15")))
+    assert model.parameters[0].exact == sympy.Integer(10) ** 15
+
+
+def test_parameter_table_without_value(tmp_path):
+    check(tmp_path, sub('k = { value = 0.5, description = "gain [-]" }', 'k = { description = "gain [-]" }'),
+          "parameters.k", "missing 'value'", count=None)
+
+
+def test_parameter_as_plain_number(tmp_path):
+    model = load_model(write(tmp_path, sub('k = { value = 0.5, description = "gain [-]" }', "k = 3")))
+    assert model.parameters[0].exact == sympy.Integer(3)
+    assert model.parameters[0].value == 3.0
+
+
+def test_parameter_expression_is_not_a_value(tmp_path):
+    check(tmp_path, sub("value = 0.5", 'value = "1/2"'), "parameters.k.value", "must be a number, got a string",
+          count=None)
+
+
+@pytest.mark.parametrize("text, exact", [("0.3", sympy.Rational(3, 10)), ("9.81", sympy.Rational(981, 100)),
+                                         ("1e-7", sympy.Rational(1, 10**7)), ("-2.5", sympy.Rational(-5, 2)),
+                                         ("1e-300", sympy.Rational(1, 10**300)), ("7", sympy.Integer(7))])
+def test_parameter_exact_value(tmp_path, text, exact):
+    model = load_model(write(tmp_path, sub("value = 0.5", f"value = {text}")))
+    assert model.parameters[0].exact == exact
+    assert isinstance(model.parameters[0].exact, sympy.Rational)
+
+
+def test_parameter_sign_in_symbol(tmp_path):
+    pos = load_model(write(tmp_path, BASE)).parameters[0].symbol
+    neg = load_model(write(tmp_path, sub("value = 0.5", "value = -0.5"))).parameters[0].symbol
+    assert pos.is_positive and neg.is_negative
+
+
+# ------------------------------------------------------------------ flat and tracked outputs
+
+def test_flat_output_count_must_match_inputs(tmp_path):
+    check(tmp_path, sub('y2 = "v"\n', ""), "flat_outputs", "1 flat outputs declared for 2 inputs")
+    check(tmp_path, sub('y2 = "v"\n', 'y2 = "v"\ny3 = "x + v"\n'), "flat_outputs",
+          "3 flat outputs declared for 2 inputs")
+
+
+def test_flat_output_depending_on_an_input(tmp_path):
+    # a second mistake (the count) is reported too, see test_one_mistake_one_problem
+    problem = check(tmp_path, sub('y2 = "v"', 'y2 = "v + a*b"'), "flat_outputs.y2",
+                    "depends on the input(s) a, b", count=None)
+    assert "states and parameters only" in problem.message
+
+
+def test_tracked_output_depending_on_an_input(tmp_path):
+    check(tmp_path, BASE + '\n[outputs]\nz = "x + a"\n', "outputs.z", "depends on the input(s) a")
+
+
+def test_outputs_default_to_flat_outputs(tmp_path):
+    model = load_model(write(tmp_path, BASE))
+    assert model.outputs == model.flat_outputs
+    assert [o.text for o in model.flat_outputs] == ["x", "v"]
+
+
+# ------------------------------------------------------------------ expressions
+
+def test_undeclared_name_with_suggestion(tmp_path):
+    problem = check(tmp_path, sub('v = "k*a"', 'v = "kk*a"'), "dynamics.v", "undeclared name 'kk'")
+    assert "did you mean 'k'?" in problem.message
+
+
+def test_undeclared_name_in_flat_output(tmp_path):
+    check(tmp_path, sub('y2 = "v"', 'y2 = "w"'), "flat_outputs.y2", "undeclared name 'w'", count=None)
+
+
+@pytest.mark.parametrize("expr, fragment", [
+    ("a.__class__", "no attribute access"),
+    ("x.real", "no attribute access"),
+    ("foo(x)", "function 'foo' is not allowed"),
+    ("sinn(x)", "did you mean 'sin'?"),
+    ("eval('1')", "function 'eval' is not allowed"),
+    ("__import__('os').system('true')", "names containing '__' are not allowed"),
+    ("2**10**10", "power of numbers is too large"),
+    ("x**1000", "exponent 1000 is too large"),
+    ("lambda: 0", "'lambda' is a Python keyword"),
+    ("a if x else b", "Python syntax"),
+    ("a; b", "';' is not allowed"),
+    ("a[0]", "indexing with '[' is not allowed"),
+    ("'text'", "string literals are not allowed"),
+    ("a == b", "'==' is not allowed"),
+    ("a/0", "division by zero"),
+    ("log(0)*a", "infinite or undefined"),
+    ("sqrt(-1)*a", "complex"),
+    ("1e400*a", "exponent beyond"),
+    ("k(a)", "'k' is not a function"),
+    ("sin", "call it with parentheses"),
+    ("x < 1", "got a condition"),
+    ("(a", "never closed"),
+    ("", "empty expression"),
+    ("(" * 200 + "a" + ")" * 200, "nested too deeply"),
+    ("a + " * 1300 + "a", "expression is too long"),
+], ids=lambda value: value if len(value) < 40 else f"{value[:12]}...({len(value)} chars)")
+def test_forbidden_expression(tmp_path, expr, fragment):
+    """Hostile or malformed expression text is refused quickly with a message."""
+    started = time.perf_counter()
+    check(tmp_path, sub('v = "k*a"', f"v = '''{expr}'''"), "dynamics.v", fragment)
+    assert time.perf_counter() - started < time_limit(2.0)
+
+
+def test_expressions_are_exact(tmp_path):
+    model = load_model(write(tmp_path, sub('v = "k*a"', 'v = "0.1*a + k*sin(x)**2"')))
+    assert model.dynamics[1].atoms(sympy.Float) == set()
+    assert sympy.Rational(1, 10) in model.dynamics[1].atoms(sympy.Rational)
+
+
+# ------------------------------------------------------------------ region
+
+def test_region_parsed(tmp_path):
+    model = load_model(write(tmp_path, BASE + '\n[assumptions]\nregion = ["v > 0", "-1 < x < 1"]\n'))
+    assert [c.text for c in model.region] == ["v > 0", "-1 < x < 1"]
+    assert model.region[0].expr == (model.symbols["v"] > 0)
+
+
+def test_region_string_is_accepted_as_one_condition(tmp_path):
+    model = load_model(write(tmp_path, BASE + '\n[assumptions]\nregion = "v > 0"\n'))
+    assert len(model.region) == 1
+
+
+@pytest.mark.parametrize("region, key, fragment", [
+    ('["x"]', "assumptions.region[0]", "expected a condition"),
+    ('["v > 0", "x >"]', "assumptions.region[1]", "unexpected end of expression"),
+    ('["x = 0"]', "assumptions.region[0]", "'=' (assignment) is not allowed"),
+    ('["xx > 0"]', "assumptions.region[0]", "undeclared name 'xx'"),
+    ('[1]', "assumptions.region[0]", "must be an expression string, got an integer"),
+    ('3', "assumptions.region", "must be an array of inequality strings, got an integer"),
+])
+def test_bad_region(tmp_path, region, key, fragment):
+    check(tmp_path, BASE + f"\n[assumptions]\nregion = {region}\n", key, fragment)
+
+
+def test_unknown_assumptions_key(tmp_path):
+    check(tmp_path, BASE + '\n[assumptions]\nregoin = ["v > 0"]\n', "assumptions.regoin",
+          "unknown key (did you mean 'region'?)")
+
+
+# ------------------------------------------------------------------ controller
+
+def test_unknown_law(tmp_path):
+    problem = check(tmp_path, sub('law = "dnrc"', 'law = "pid"'), "controller.law", "unknown law 'pid'")
+    assert "dnrc, snrc, predictor, predictor_ff, koopman" in problem.message
+
+
+@pytest.mark.parametrize("law", ["dnrc", "snrc", "predictor", "predictor_ff", "koopman"])
+def test_every_law_accepted(tmp_path, law):
+    assert load_model(write(tmp_path, sub('law = "dnrc"', f'law = "{law}"'))).controller.law == law
+
+
+def test_unknown_controller_key(tmp_path):
+    check(tmp_path, sub("dt = 0.01", "dt = 0.01\nhorizn = 0.3"), "controller.horizn", "did you mean 'horizon'?")
+
+
+@pytest.mark.parametrize("key, value", [("horizon", "0"), ("horizon", "-0.2"), ("dt", "0.0"), ("dt", "-1"),
+                                        ("alpha", "0"), ("alpha", "-20.0"), ("alpha", "[20.0, -1.0]")])
+def test_non_positive_controller_numbers(tmp_path, key, value):
+    old = {"horizon": "horizon = 0.2", "dt": "dt = 0.01", "alpha": "alpha = 20.0"}[key]
+    check(tmp_path, sub(old, f"{key} = {value}"), f"controller.{key}", "must be positive")
+
+
+@pytest.mark.parametrize("value", ["inf", "nan"])
+def test_nonfinite_horizon(tmp_path, value):
+    check(tmp_path, sub("horizon = 0.2", f"horizon = {value}"), "controller.horizon", "must be finite")
+
+
+def test_dt_exceeds_horizon(tmp_path):
+    problem = check(tmp_path, sub("dt = 0.01", "dt = 0.5"), "controller.dt", "exceeds the horizon")
+    assert "dt = 0.5" in problem.message and "T = 0.2" in problem.message
+
+
+def test_dt_equal_to_horizon_is_fine(tmp_path):
+    load_model(write(tmp_path, sub("dt = 0.01", "dt = 0.2")))
+
+
+@pytest.mark.parametrize("alpha, count", [("[]", 0), ("[1.0, 2.0, 3.0]", 3)])
+def test_wrong_alpha_list_length(tmp_path, alpha, count):
+    problem = check(tmp_path, sub("alpha = 20.0", f"alpha = {alpha}"), "controller.alpha",
+                    "give one alpha or one per output (2)")
+    assert f"got {count}" in problem.message
+
+
+def test_alpha_list_per_output(tmp_path):
+    model = load_model(write(tmp_path, sub("alpha = 20.0", "alpha = [10.0, 30.0]")))
+    assert model.controller.alpha == (10.0, 30.0)
+    model = load_model(write(tmp_path, sub("alpha = 20.0", "alpha = [5]")))
+    assert model.controller.alpha == (5.0,)
+
+
+def test_alpha_length_follows_tracked_outputs(tmp_path):
+    text = sub("alpha = 20.0", "alpha = [1.0, 2.0]") + '\n[outputs]\nz = "x"\n'
+    check(tmp_path, text, "controller.alpha", "one per output (1), got 2")
+
+
+@pytest.mark.parametrize("predictor, key, fragment", [
+    ('{ method = "rk45", steps = 8 }', "controller.predictor.method", "unknown method 'rk45'; choose one of euler, rk4"),
+    ('{ method = "rk4", steps = 0 }', "controller.predictor.steps", "must be an integer from 1 to 10000, got 0"),
+    ('{ method = "rk4", steps = 10001 }', "controller.predictor.steps", "from 1 to 10000"),
+    ('{ method = "rk4", steps = 8.0 }', "controller.predictor.steps", "must be an integer"),
+    ('{ method = "rk4", steps = true }', "controller.predictor.steps", "must be an integer"),
+    ('{ method = "rk4", stpes = 8 }', "controller.predictor.stpes", "unknown key; allowed: method, steps"),
+    ('"rk4"', "controller.predictor", "must be a table"),
+])
+def test_bad_predictor(tmp_path, predictor, key, fragment):
+    check(tmp_path, sub("dt = 0.01", f"dt = 0.01\npredictor = {predictor}"), key, fragment)
+
+
+def test_predictor_values(tmp_path):
+    model = load_model(write(tmp_path, sub("dt = 0.01", 'dt = 0.01\npredictor = { method = "euler", steps = 3 }')))
+    assert (model.controller.predictor.method, model.controller.predictor.steps) == ("euler", 3)
+    assert load_model(write(tmp_path, BASE)).controller.predictor.method == "rk4"
+
+
+@pytest.mark.parametrize("icbf, key, fragment", [
+    ("1.0", "controller.icbf", "must be a table { gamma = <positive number> }"),
+    ("{ gamma = 1.0, beta = 2.0 }", "controller.icbf", "must be a table { gamma"),
+    ("{ gamma = -1.0 }", "controller.icbf.gamma", "must be positive"),
+    ("{ gamma = 0 }", "controller.icbf.gamma", "must be positive"),
+    ('{ gamma = "1" }', "controller.icbf.gamma", "must be a number, got a string"),
+])
+def test_bad_icbf(tmp_path, icbf, key, fragment):
+    check(tmp_path, sub("dt = 0.01", f"dt = 0.01\nicbf = {icbf}"), key, fragment)
+
+
+def test_icbf_values(tmp_path):
+    assert load_model(write(tmp_path, sub("dt = 0.01", "dt = 0.01\nicbf = { gamma = 2.5 }"))).controller.icbf_gamma == 2.5
+    assert load_model(write(tmp_path, sub("dt = 0.01", "dt = 0.01\nicbf = {}"))).controller.icbf_gamma == 1.0
+    assert load_model(write(tmp_path, BASE)).controller.icbf_gamma is None
+
+
+def test_controller_not_a_table(tmp_path):
+    text = 'controller = "dnrc"\n' + BASE.split("[controller]")[0]
+    check(tmp_path, text, "controller", "must be a table, got a string")
+
+
+# ------------------------------------------------------------------ all problems at once
+
+def test_five_independent_mistakes_five_problems(tmp_path):
+    text = sub('name = "base"', 'name = 7')                       # 1 wrong type
+    text = sub("min = -1.0, max = 1.0", "min = 1.0, max = -1.0", text)  # 2 min >= max
+    text += "\n[extras]\n"                                          # 3 unknown section
+    text = sub('x = "v + b"', 'x = "v + b.real"', text)           # 4 attribute access
+    text = sub('law = "dnrc"', 'law = "pid"', text)               # 5 unknown law
+    problems = problems_of(tmp_path, text)
+    assert sorted(bare(p.key) for p in problems) == sorted(
+        ["name", "inputs.a", "extras", "dynamics.x", "controller.law"])
+
+
+def test_many_problems_in_one_error(tmp_path):
+    text = BASE + '\n[assumptions]\nregion = ["x"]\n[extras]\n'
+    text = sub("dt = 0.01", "dt = 0.01\npredictor = { method = \"x\", steps = 0 }", text)
+    problems = problems_of(tmp_path, text)
+    assert {bare(p.key) for p in problems} == {"assumptions.region[0]", "extras", "controller.predictor.method",
+                                               "controller.predictor.steps"}
+    message = str(ModelError(problems))
+    assert message.count("\n") == len(problems) - 1
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ("min = -1.0", "min = true", "inputs.a.min"),
+    ("max = 1.0", "max = false", "inputs.a.max"),
+    ("value = 0.5", "value = true", "parameters.k.value"),
+    ("horizon = 0.2", "horizon = true", "controller.horizon"),
+    ("dt = 0.01", "dt = true", "controller.dt"),
+    ("alpha = 20.0", "alpha = true", "controller.alpha"),
+])
+def test_bool_is_not_a_number(tmp_path, old, new, key):
+    # a rejected parameter is also "undeclared" in the dynamics (see test_one_mistake_one_problem)
+    count = None if key.startswith("parameters") else 1
+    check(tmp_path, sub(old, new), key, "must be a number, got a boolean", count=count)
+
+
+def test_string_is_not_a_number(tmp_path):
+    check(tmp_path, sub("max = 1.0", 'max = "1.0"'), "inputs.a.max", "must be a number, got a string")
+
+
+def test_date_is_not_a_number(tmp_path):
+    check(tmp_path, sub("horizon = 0.2", "horizon = 1979-05-27"), "controller.horizon", "must be a number")
+
+
+def test_unknown_entry_keys(tmp_path):
+    check(tmp_path, sub("min = -1.0", "mn = -1.0"), "inputs.a.mn", "unknown key (did you mean 'min'?)")
+    check(tmp_path, sub('x = "position [m]"', 'x = { description = "p", unit = "m" }'), "states.x.unit",
+          "unknown key; allowed: description")
+    check(tmp_path, sub("value = 0.5", "value = 0.5, vlaue = 1"), "parameters.k.vlaue", "did you mean 'value'?")
+
+
+# ------------------------------------------------------------------ states and dynamics
+
+def test_state_without_dynamics(tmp_path):
+    check(tmp_path, sub('v = "k*a"\n', ""), "dynamics", "missing the time derivative of state 'v'; add v =")
+
+
+def test_dynamics_of_undeclared_state(tmp_path):
+    problem = check(tmp_path, sub('v = "k*a"\n', 'v = "k*a"\nvv = "a"\n'), "dynamics.vv",
+                    "'vv' is not a declared state")
+    assert "did you mean 'v'?" in problem.message
+
+
+def test_dynamics_follow_declaration_order(tmp_path):
+    model = load_model(write(tmp_path, sub('x = "v + b"\nv = "k*a"', 'v = "k*a"\nx = "v + b"')))
+    a, b, k, v = (model.symbols[n] for n in "abkv")
+    assert model.dynamics == (v + b, k * a)
+
+
+# ------------------------------------------------------------------ names
+
+@pytest.mark.parametrize("name, fragment", [
+    ("for", "'for' is a Python keyword"),
+    ("class", "'class' is a Python keyword"),
+    ("__x", "contains a double underscore"),
+    ("px_d1", "ends in _d<digits>, which is reserved for derivative symbols"),
+    ("sin", "'sin' is a function of the expression language"),
+    ("atan2", "'atan2' is a function of the expression language"),
+    ("int", "'int' is a C keyword or standard C name"),
+    ("double", "C keyword"),
+    ("main", "C keyword or standard C name"),
+    ("NULL", "C keyword or standard C name"),
+    ("e", "'e' is a reserved constant name"),
+    ("pi", "reserved constant name"),
+    ("_x", "does not start with a letter"),
+    ('"1x"', "does not start with a letter"),
+    ('"x y"', "use only ASCII letters, digits and underscores"),
+    ('"θ"', "use only ASCII letters, digits and underscores"),
+    ('""', "the name is empty"),
+    ("a" * 65, "is 65 characters long (limit 64)"),
+])
+def test_invalid_identifier(tmp_path, name, fragment):
+    bare_name = name.strip('"')
+    text = sub('b = { description = "bias [m/s]"', f'{name} = {{ description = "bias [m/s]"')
+    text = sub('x = "v + b"', 'x = "v"', text)
+    problems = problems_of(tmp_path, text)
+    problem = only(problems, f"inputs.{bare_name}")
+    assert fragment in problem.message, str(problem)
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ('v = "velocity [m/s]"', 'v = "velocity [m/s]"\nfor = "loop"', "states.for"),
+    ('k = { value = 0.5, description = "gain [-]" }', 'k = { value = 0.5 }\nint = 3', "parameters.int"),
+    ('y2 = "v"', 'sin = "v"', "flat_outputs.sin"),
+], ids=["states", "parameters", "flat_outputs"])
+def test_invalid_identifier_in_every_section(tmp_path, old, new, key):
+    problems = problems_of(tmp_path, sub(old, new))
+    assert "rename it" in only(problems, key).message
+
+
+def test_invalid_model_name(tmp_path):
+    check(tmp_path, sub('name = "base"', 'name = "my model"'), "name", "model name 'my model' contains ' '")
+    check(tmp_path, sub('name = "base"', 'name = "int"'), "name", "model name 'int' is a C keyword")
+
+
+@pytest.mark.parametrize("old, new, key, where", [
+    ("[parameters]\n", "[parameters]\nx = 1.0\n", "parameters.x", "[states]"),
+    ("[parameters]\n", "[parameters]\na = 1.0\n", "parameters.a", "[inputs]"),
+    ('y1 = "x"', 'k = "x"', "flat_outputs.k", "[parameters]"),
+    ('y1 = "x"', 'v = "x"', "flat_outputs.v", "[states]"),
+])
+def test_duplicate_names_across_sections(tmp_path, old, new, key, where):
+    # a rejected flat output also changes the flat-output count (see test_one_mistake_one_problem)
+    count = None if key.startswith("flat_outputs") else 1
+    problem = check(tmp_path, sub(old, new), key, "is already declared in " + where, count=count)
+    assert "every name must be unique" in problem.message
+
+
+def test_tracked_output_may_reuse_flat_output_name(tmp_path):
+    model = load_model(write(tmp_path, BASE + '\n[outputs]\ny1 = "x"\n'))
+    assert [o.name for o in model.outputs] == ["y1"]
+    check(tmp_path, BASE + '\n[outputs]\na = "x"\n', "outputs.a", "'a' is already declared in [inputs]")
+
+
+# ------------------------------------------------------------------ inputs and parameters
+
+@pytest.mark.parametrize("lo, hi", [("1.0", "1.0"), ("2.0", "-2.0")])
+def test_input_min_not_below_max(tmp_path, lo, hi):
+    problem = check(tmp_path, sub("min = -1.0, max = 1.0", f"min = {lo}, max = {hi}"), "inputs.a",
+                    "must be less than max")
+    assert f"min ({float(lo):g})" in problem.message
+
+
+def test_input_bounds_optional(tmp_path):
+    model = load_model(write(tmp_path, sub("min = -1.0, max = 1.0", "min = -1.0")))
+    assert (model.inputs[0].min, model.inputs[0].max) == (-1.0, None)
+
+
+@pytest.mark.parametrize("value, fragment", [("inf", "must be finite"), ("-inf", "must be finite"),
+                                             ("nan", "must be finite"), ("1e16", "too large"),
+                                             ("-2e15", "too large"), ("1e300", "too large")])
+def test_nonfinite_or_huge_parameter(tmp_path, value, fragment):
+    check(tmp_path, sub("value = 0.5", f"value = {value}"), "parameters.k.value", fragment, count=None)
+
+
+@pytest.mark.parametrize("value, fragment", [("inf", "must be finite"), ("nan", "must be finite"),
+                                             ("1e16", "too large")])
+def test_nonfinite_or_huge_input_bound(tmp_path, value, fragment):
+    check(tmp_path, sub("max = 1.0", f"max = {value}"), "inputs.a.max", fragment)
+
+
+def test_largest_allowed_parameter(tmp_path):
+    model = load_model(write(tmp_path, sub("value = 0.5", "value = 1e15")))
+    assert model.parameters[0].exact == sympy.Integer(10) ** 15
+
+
+def test_parameter_table_without_value(tmp_path):
+    check(tmp_path, sub('k = { value = 0.5, description = "gain [-]" }', 'k = { description = "gain [-]" }'),
+          "parameters.k", "missing 'value'", count=None)
+
+
+def test_parameter_as_plain_number(tmp_path):
+    model = load_model(write(tmp_path, sub('k = { value = 0.5, description = "gain [-]" }', "k = 3")))
+    assert model.parameters[0].exact == sympy.Integer(3)
+    assert model.parameters[0].value == 3.0
+
+
+def test_parameter_expression_is_not_a_value(tmp_path):
+    check(tmp_path, sub("value = 0.5", 'value = "1/2"'), "parameters.k.value", "must be a number, got a string",
+          count=None)
+
+
+@pytest.mark.parametrize("text, exact", [("0.3", sympy.Rational(3, 10)), ("9.81", sympy.Rational(981, 100)),
+                                         ("1e-7", sympy.Rational(1, 10**7)), ("-2.5", sympy.Rational(-5, 2)),
+                                         ("1e-300", sympy.Rational(1, 10**300)), ("7", sympy.Integer(7))])
+def test_parameter_exact_value(tmp_path, text, exact):
+    model = load_model(write(tmp_path, sub("value = 0.5", f"value = {text}")))
+    assert model.parameters[0].exact == exact
+    assert isinstance(model.parameters[0].exact, sympy.Rational)
+
+
+def test_parameter_sign_in_symbol(tmp_path):
+    pos = load_model(write(tmp_path, BASE)).parameters[0].symbol
+    neg = load_model(write(tmp_path, sub("value = 0.5", "value = -0.5"))).parameters[0].symbol
+    assert pos.is_positive and neg.is_negative
+
+
+# ------------------------------------------------------------------ flat and tracked outputs
+
+def test_flat_output_count_must_match_inputs(tmp_path):
+    check(tmp_path, sub('y2 = "v"\n', ""), "flat_outputs", "1 flat outputs declared for 2 inputs")
+    check(tmp_path, sub('y2 = "v"\n', 'y2 = "v"\ny3 = "x + v"\n'), "flat_outputs",
+          "3 flat outputs declared for 2 inputs")
+
+
+def test_flat_output_depending_on_an_input(tmp_path):
+    # a second mistake (the count) is reported too, see test_one_mistake_one_problem
+    problem = check(tmp_path, sub('y2 = "v"', 'y2 = "v + a*b"'), "flat_outputs.y2",
+                    "depends on the input(s) a, b", count=None)
+    assert "states and parameters only" in problem.message
+
+
+def test_tracked_output_depending_on_an_input(tmp_path):
+    check(tmp_path, BASE + '\n[outputs]\nz = "x + a"\n', "outputs.z", "depends on the input(s) a")
+
+
+def test_outputs_default_to_flat_outputs(tmp_path):
+    model = load_model(write(tmp_path, BASE))
+    assert model.outputs == model.flat_outputs
+    assert [o.text for o in model.flat_outputs] == ["x", "v"]
+
+
+# ------------------------------------------------------------------ expressions
+
+def test_undeclared_name_with_suggestion(tmp_path):
+    problem = check(tmp_path, sub('v = "k*a"', 'v = "kk*a"'), "dynamics.v", "undeclared name 'kk'")
+    assert "did you mean 'k'?" in problem.message
+
+
+def test_undeclared_name_in_flat_output(tmp_path):
+    check(tmp_path, sub('y2 = "v"', 'y2 = "w"'), "flat_outputs.y2", "undeclared name 'w'", count=None)
+
+
+@pytest.mark.parametrize("expr, fragment", [
+    ("a.__class__", "no attribute access"),
+    ("x.real", "no attribute access"),
+    ("foo(x)", "function 'foo' is not allowed"),
+    ("sinn(x)", "did you mean 'sin'?"),
+    ("eval('1')", "function 'eval' is not allowed"),
+    ("__import__('os').system('true')", "names containing '__' are not allowed"),
+    ("2**10**10", "power of numbers is too large"),
+    ("x**1000", "exponent 1000 is too large"),
+    ("lambda: 0", "'lambda' is a Python keyword"),
+    ("a if x else b", "Python syntax"),
+    ("a; b", "';' is not allowed"),
+    ("a[0]", "indexing with '[' is not allowed"),
+    ("'text'", "string literals are not allowed"),
+    ("a == b", "'==' is not allowed"),
+    ("a/0", "division by zero"),
+    ("log(0)*a", "infinite or undefined"),
+    ("sqrt(-1)*a", "complex"),
+    ("1e400*a", "exponent beyond"),
+    ("k(a)", "'k' is not a function"),
+    ("sin", "call it with parentheses"),
+    ("x < 1", "got a condition"),
+    ("(a", "never closed"),
+    ("", "empty expression"),
+    ("(" * 200 + "a" + ")" * 200, "nested too deeply"),
+    ("a + " * 1300 + "a", "expression is too long"),
+], ids=lambda value: value if len(value) < 40 else f"{value[:12]}...({len(value)} chars)")
+def test_forbidden_expression(tmp_path, expr, fragment):
+    """Hostile or malformed expression text is refused quickly with a message."""
+    started = time.perf_counter()
+    check(tmp_path, sub('v = "k*a"', f"v = '''{expr}'''"), "dynamics.v", fragment)
+    assert time.perf_counter() - started < time_limit(2.0)
+
+
+def test_expressions_are_exact(tmp_path):
+    model = load_model(write(tmp_path, sub('v = "k*a"', 'v = "0.1*a + k*sin(x)**2"')))
+    assert model.dynamics[1].atoms(sympy.Float) == set()
+    assert sympy.Rational(1, 10) in model.dynamics[1].atoms(sympy.Rational)
+
+
+# ------------------------------------------------------------------ region
+
+def test_region_parsed(tmp_path):
+    model = load_model(write(tmp_path, BASE + '\n[assumptions]\nregion = ["v > 0", "-1 < x < 1"]\n'))
+    assert [c.text for c in model.region] == ["v > 0", "-1 < x < 1"]
+    assert model.region[0].expr == (model.symbols["v"] > 0)
+
+
+def test_region_string_is_accepted_as_one_condition(tmp_path):
+    model = load_model(write(tmp_path, BASE + '\n[assumptions]\nregion = "v > 0"\n'))
+    assert len(model.region) == 1
+
+
+@pytest.mark.parametrize("region, key, fragment", [
+    ('["x"]', "assumptions.region[0]", "expected a condition"),
+    ('["v > 0", "x >"]', "assumptions.region[1]", "unexpected end of expression"),
+    ('["x = 0"]', "assumptions.region[0]", "'=' (assignment) is not allowed"),
+    ('["xx > 0"]', "assumptions.region[0]", "undeclared name 'xx'"),
+    ('[1]', "assumptions.region[0]", "must be an expression string, got an integer"),
+    ('3', "assumptions.region", "must be an array of inequality strings, got an integer"),
+])
+def test_bad_region(tmp_path, region, key, fragment):
+    check(tmp_path, BASE + f"\n[assumptions]\nregion = {region}\n", key, fragment)
+
+
+def test_unknown_assumptions_key(tmp_path):
+    check(tmp_path, BASE + '\n[assumptions]\nregoin = ["v > 0"]\n', "assumptions.regoin",
+          "unknown key (did you mean 'region'?)")
+
+
+# ------------------------------------------------------------------ controller
+
+def test_unknown_law(tmp_path):
+    problem = check(tmp_path, sub('law = "dnrc"', 'law = "pid"'), "controller.law", "unknown law 'pid'")
+    assert "dnrc, snrc, predictor, predictor_ff, koopman" in problem.message
+
+
+@pytest.mark.parametrize("law", ["dnrc", "snrc", "predictor", "predictor_ff", "koopman"])
+def test_every_law_accepted(tmp_path, law):
+    assert load_model(write(tmp_path, sub('law = "dnrc"', f'law = "{law}"'))).controller.law == law
+
+
+def test_unknown_controller_key(tmp_path):
+    check(tmp_path, sub("dt = 0.01", "dt = 0.01\nhorizn = 0.3"), "controller.horizn", "did you mean 'horizon'?")
+
+
+@pytest.mark.parametrize("key, value", [("horizon", "0"), ("horizon", "-0.2"), ("dt", "0.0"), ("dt", "-1"),
+                                        ("alpha", "0"), ("alpha", "-20.0"), ("alpha", "[20.0, -1.0]")])
+def test_non_positive_controller_numbers(tmp_path, key, value):
+    old = {"horizon": "horizon = 0.2", "dt": "dt = 0.01", "alpha": "alpha = 20.0"}[key]
+    check(tmp_path, sub(old, f"{key} = {value}"), f"controller.{key}", "must be positive")
+
+
+@pytest.mark.parametrize("value", ["inf", "nan"])
+def test_nonfinite_horizon(tmp_path, value):
+    check(tmp_path, sub("horizon = 0.2", f"horizon = {value}"), "controller.horizon", "must be finite")
+
+
+def test_dt_exceeds_horizon(tmp_path):
+    problem = check(tmp_path, sub("dt = 0.01", "dt = 0.5"), "controller.dt", "exceeds the horizon")
+    assert "dt = 0.5" in problem.message and "T = 0.2" in problem.message
+
+
+def test_dt_equal_to_horizon_is_fine(tmp_path):
+    load_model(write(tmp_path, sub("dt = 0.01", "dt = 0.2")))
+
+
+@pytest.mark.parametrize("alpha, count", [("[]", 0), ("[1.0, 2.0, 3.0]", 3)])
+def test_wrong_alpha_list_length(tmp_path, alpha, count):
+    problem = check(tmp_path, sub("alpha = 20.0", f"alpha = {alpha}"), "controller.alpha",
+                    "give one alpha or one per output (2)")
+    assert f"got {count}" in problem.message
+
+
+def test_alpha_list_per_output(tmp_path):
+    model = load_model(write(tmp_path, sub("alpha = 20.0", "alpha = [10.0, 30.0]")))
+    assert model.controller.alpha == (10.0, 30.0)
+    model = load_model(write(tmp_path, sub("alpha = 20.0", "alpha = [5]")))
+    assert model.controller.alpha == (5.0,)
+
+
+def test_alpha_length_follows_tracked_outputs(tmp_path):
+    text = sub("alpha = 20.0", "alpha = [1.0, 2.0]") + '\n[outputs]\nz = "x"\n'
+    check(tmp_path, text, "controller.alpha", "one per output (1), got 2")
+
+
+@pytest.mark.parametrize("predictor, key, fragment", [
+    ('{ method = "rk45", steps = 8 }', "controller.predictor.method", "unknown method 'rk45'; choose one of euler, rk4"),
+    ('{ method = "rk4", steps = 0 }', "controller.predictor.steps", "must be an integer from 1 to 10000, got 0"),
+    ('{ method = "rk4", steps = 10001 }', "controller.predictor.steps", "from 1 to 10000"),
+    ('{ method = "rk4", steps = 8.0 }', "controller.predictor.steps", "must be an integer"),
+    ('{ method = "rk4", steps = true }', "controller.predictor.steps", "must be an integer"),
+    ('{ method = "rk4", stpes = 8 }', "controller.predictor.stpes", "unknown key; allowed: method, steps"),
+    ('"rk4"', "controller.predictor", "must be a table"),
+])
+def test_bad_predictor(tmp_path, predictor, key, fragment):
+    check(tmp_path, sub("dt = 0.01", f"dt = 0.01\npredictor = {predictor}"), key, fragment)
+
+
+def test_predictor_values(tmp_path):
+    model = load_model(write(tmp_path, sub("dt = 0.01", 'dt = 0.01\npredictor = { method = "euler", steps = 3 }')))
+    assert (model.controller.predictor.method, model.controller.predictor.steps) == ("euler", 3)
+    assert load_model(write(tmp_path, BASE)).controller.predictor.method == "rk4"
+
+
+@pytest.mark.parametrize("icbf, key, fragment", [
+    ("1.0", "controller.icbf", "must be a table { gamma = <positive number> }"),
+    ("{ gamma = 1.0, beta = 2.0 }", "controller.icbf", "must be a table { gamma"),
+    ("{ gamma = -1.0 }", "controller.icbf.gamma", "must be positive"),
+    ("{ gamma = 0 }", "controller.icbf.gamma", "must be positive"),
+    ('{ gamma = "1" }', "controller.icbf.gamma", "must be a number, got a string"),
+])
+def test_bad_icbf(tmp_path, icbf, key, fragment):
+    check(tmp_path, sub("dt = 0.01", f"dt = 0.01\nicbf = {icbf}"), key, fragment)
+
+
+def test_icbf_values(tmp_path):
+    assert load_model(write(tmp_path, sub("dt = 0.01", "dt = 0.01\nicbf = { gamma = 2.5 }"))).controller.icbf_gamma == 2.5
+    assert load_model(write(tmp_path, sub("dt = 0.01", "dt = 0.01\nicbf = {}"))).controller.icbf_gamma == 1.0
+    assert load_model(write(tmp_path, BASE)).controller.icbf_gamma is None
+
+
+def test_controller_not_a_table(tmp_path):
+    text = 'controller = "dnrc"\n' + BASE.split("[controller]")[0]
+    check(tmp_path, text, "controller", "must be a table, got a string")
+
+
+# ------------------------------------------------------------------ all problems at once
+
+def test_five_independent_mistakes_five_problems(tmp_path):
+    text = sub('name = "base"', 'name = 7')                       # 1 wrong type
+    text = sub("min = -1.0, max = 1.0", "min = 1.0, max = -1.0", text)  # 2 min >= max
+    text += "\n[extras]\n"                                          # 3 unknown section
+    text = sub('x = "v + b"', 'x = "v + b.real"', text)           # 4 attribute access
+    text = sub('law = "dnrc"', 'law = "pid"', text)               # 5 unknown law
+    problems = problems_of(tmp_path, text)
+    assert sorted(bare(p.key) for p in problems) == sorted(
+        ["name", "inputs.a", "extras", "dynamics.x", "controller.law"])
+
+
+def test_many_problems_in_one_error(tmp_path):
+    text = BASE + '\n[assumptions]\nregion = ["x"]\n[extras]\n'
+    text = sub("dt = 0.01", "dt = 0.01\npredictor = { method = \"x\", steps = 0 }", text)
+    problems = problems_of(tmp_path, text)
+    assert {bare(p.key) for p in problems} == {"assumptions.region[0]", "extras", "controller.predictor.method",
+                                               "controller.predictor.steps"}
+    message = str(ModelError(problems))
+    assert message.count("\n") == len(problems) - 1
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ('y2 = "v"', 'y2 = "v + a"', "flat_outputs.y2"),
+    ('y2 = "v"', 'y2 = "w"', "flat_outputs.y2"),
+    ("value = 0.5", 'value = "one half"', "parameters.k.value"),
+    ('v = "velocity [m/s]"', 'for = "velocity [m/s]"', "states.for"),
+    ('b = { description', 'b_d1 = { description', "inputs.b_d1"),
+], ids=["flat_output_uses_input", "flat_output_undeclared_name", "bad_parameter_value", "bad_state_name",
+        "bad_input_name"])
+def test_one_mistake_one_problem(tmp_path, old, new, key):
+    text = sub(old, new)
+    if new.startswith("for "):  # rename the state everywhere it is used
+        text = sub('v = "k*a"', 'for = "k*a"', text)
+        text = sub('y2 = "v"', 'y2 = "x**2"', sub('x = "v + b"', 'x = "b"', text))
+    if new.startswith("b_d1 "):
+        text = sub('x = "v + b"', 'x = "v + b_d1"', text)
+    problems = problems_of(tmp_path, text)
+    assert [bare(p.key) for p in problems] == [key], [str(p) for p in problems]
+
+
+# ------------------------------------------------------------------ line numbers
+
+def numbered(text: str, needle: str) -> int:
+    """1-based line of the first line starting with ``needle``."""
+    return next(i for i, line in enumerate(text.splitlines(), 1) if line.startswith(needle))
+
+
+def test_line_of_dynamics_entry(tmp_path):
+    text = sub('v = "k*a"', 'v = "k*a +"')
+    problem = only(problems_of(tmp_path, text), "dynamics.v")
+    line = numbered(text, 'v = "k*a +"')
+    assert line == 17
+    assert problem.key == f"dynamics.v (line {line})"
+
+
+def test_line_of_first_dynamics_entry(tmp_path):
+    text = sub('x = "v + b"', 'x = "v + bb"')
+    problem = only(problems_of(tmp_path, text), "dynamics.x")
+    line = numbered(text, 'x = "v + bb"')
+    assert line == 16
+    assert problem.key == f"dynamics.x (line {line})"
+
+
+def test_line_of_input(tmp_path):
+    text = sub("min = -2.0, max = 2.0", "min = 2.0, max = -2.0")
+    problem = only(problems_of(tmp_path, text), "inputs.b")
+    assert problem.key == f"inputs.b (line {numbered(text, 'b = {')})"
+
+
+def test_line_of_input_bound(tmp_path):
+    text = sub("min = -1.0", "min = nan")
+    problem = only(problems_of(tmp_path, text), "inputs.a.min")
+    assert line_of(problem) == numbered(text, "a = {")  # inline table: the line of the entry
+
+
+def test_line_of_missing_derivative_is_the_section(tmp_path):
+    text = sub('v = "k*a"\n', "")
+    problem = only(problems_of(tmp_path, text), "dynamics")
+    assert line_of(problem) == numbered(text, "[dynamics]")
+
+
+def test_line_of_region_entry(tmp_path):
+    text = BASE + '\n[assumptions]\nregion = ["x"]\n'
+    problem = only(problems_of(tmp_path, text), "assumptions.region[0]")
+    assert line_of(problem) in (numbered(text, "[assumptions]"), numbered(text, "region ="))
+
+
+def test_line_of_controller_key_and_unknown_section(tmp_path):
+    text = sub("dt = 0.01", "dt = 0.5") + "\n[controler]\n"
+    problems = problems_of(tmp_path, text)
+    assert line_of(only(problems, "controller.dt")) == numbered(text, "dt = 0.5")
+    assert line_of(only(problems, "controler")) == numbered(text, "[controler]")
+
+
+def test_no_line_for_missing_key(tmp_path):
+    problem = only(problems_of(tmp_path, sub('name = "base"\n', "")), "name")
+    assert problem.key == "name"
+
+
+def test_key_lines_scanner():
+    lines = key_lines(BASE)
+    assert lines["states"] == numbered(BASE, "[states]")
+    assert lines["dynamics.v"] == numbered(BASE, 'v = "k*a"')
+    assert lines["inputs.b"] == numbered(BASE, "b = {")
+    assert lines["name"] == 1
+
+
+@pytest.mark.parametrize("case", ["header_in_description", "key_in_state_description"])
+def test_line_numbers_ignore_multiline_strings(tmp_path, case):
+    if case == "header_in_description":
+        text = sub('description = "a valid model the tests break one piece at a time"',
+                   'description = """\nFile layout:\n[dynamics]\nlists x\' = f(x, u).\n"""')
+        text = sub('v = "k*a"\n', "", text)
+        problem = only(problems_of(tmp_path, text), "dynamics")
+        # the real header, not the "[dynamics]" line inside the description
+        assert line_of(problem) == [i for i, t in enumerate(text.splitlines(), 1) if t == "[dynamics]"][-1]
+    else:
+        text = sub('x = "position [m]"\nv = "velocity [m/s]"',
+                   'x = """position,\nv = x\' at rest"""\nv = { description = "velocity", unit = "m/s" }')
+        problem = only(problems_of(tmp_path, text), "states.v.unit")
+        assert line_of(problem) == numbered(text, "v = {")
+
+
+# ------------------------------------------------------------------ file-level errors
+
+def test_missing_path(tmp_path):
+    path = tmp_path / "nope.toml"
+    with pytest.raises(ModelError) as info:
+        load_model(path)
+    (problem,) = info.value.problems
+    assert problem.source == str(path) and problem.key == ""
+    assert "no such file" in problem.message
+    assert str(info.value).startswith(str(path))
+
+
+def test_directory(tmp_path):
+    with pytest.raises(ModelError) as info:
+        load_model(tmp_path)
+    assert str(info.value).startswith(f"{tmp_path}: ")
+    assert "is a directory" in str(info.value)
+
+
+def test_non_utf8(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(BASE.replace("a valid model", "caf\xe9 model").encode("latin-1"))
+    with pytest.raises(ModelError) as info:
+        load_model(path)
+    assert str(info.value).startswith(f"{path}: ")
+    assert "not UTF-8 text" in str(info.value) and "save the file as UTF-8" in str(info.value)
+
+
+def test_utf8_bom_is_reported_not_crashed(tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + BASE.encode())
+    with pytest.raises(ModelError) as info:
+        load_model(path)
+    assert str(info.value).startswith(f"{path}: ")
+
+
+def test_file_over_one_megabyte(tmp_path):
+    path = tmp_path / "big.toml"
+    path.write_text(BASE + "# " + "x" * MAX_FILE_BYTES + "\n", encoding="utf-8")
+    started = time.perf_counter()
+    with pytest.raises(ModelError) as info:
+        load_model(path)
+    assert time.perf_counter() - started < time_limit(2.0)
+    assert str(info.value).startswith(f"{path}: ")
+    assert "limited to 1000000 bytes" in str(info.value)
+
+
+def test_file_of_exactly_the_limit_is_read(tmp_path):
+    path = tmp_path / "limit.toml"
+    padding = MAX_FILE_BYTES - len(BASE.encode()) - 3
+    path.write_text(BASE + "#" + "x" * padding + "\n", encoding="utf-8")
+    assert path.stat().st_size <= MAX_FILE_BYTES
+    assert load_model(path).name == "base"
+
+
+@pytest.mark.parametrize("text, fragment", ids=["unterminated_string", "missing_value", "duplicate_key",
+                                               "duplicate_table"], argvalues=[
+    ('name = "base\n', "Illegal character"),
+    ("name = \n", "Invalid value"),
+    (BASE.replace('v = "k*a"', 'v = "k*a"\nv = "a"'), "Cannot overwrite a value"),
+    (BASE + "[states]\n", "Cannot declare"),
+])
+def test_toml_syntax_error(tmp_path, text, fragment):
+    path = write(tmp_path, text)
+    with pytest.raises(ModelError) as info:
+        load_model(path)
+    (problem,) = info.value.problems
+    assert problem.message.startswith("not valid TOML: ")
+    assert fragment in problem.message
+    assert "(at line" in problem.message
+    assert str(problem).startswith(f"{path}: not valid TOML")
+
+
+def test_every_message_starts_with_the_path(tmp_path):
+    text = ('name = "m m"\n[states]\nx = 1\n[inputs]\nu = { min = 2, max = 1 }\n[dynamics]\nx = "u.real"\n'
+            'z = "u"\n[controller]\nlaw = "x"\n[bad]\n')
+    path = write(tmp_path, text, "several.toml")
+    with pytest.raises(ModelError) as info:
+        load_model(path)
+    assert len(info.value.problems) >= 5
+    for line in str(info.value).splitlines():
+        assert line.startswith(f"{path}: ")
+
+
+# ------------------------------------------------------------------ known crashes on hostile input
+
+def _assert_model_error(path: Path, fragment: str):
+    escaped = None
+    try:
+        load_model(path)
+    except ModelError as exc:
+        assert fragment in str(exc)
+        assert str(exc).startswith(f"{path}: ")
+        return
+    except Exception as exc:  # noqa: BLE001 - the escape is the bug under test
+        escaped = f"{type(exc).__name__}: {str(exc)[:200]}"
+    # fail outside the except block: pytest formats a RecursionError's traceback very slowly
+    pytest.fail(f"load_model raised {escaped} instead of ModelError" if escaped else "model loaded", pytrace=False)
+
+
+@pytest.mark.parametrize("old", ["value = 0.5", "max = 1.0", "horizon = 0.2"])
+def test_huge_integer_is_a_model_error(tmp_path, old):
+    key = old.split(" =")[0]
+    _assert_model_error(write(tmp_path, sub(old, f"{key} = 1" + "0" * 400)), "too large")
+
+
+def test_integer_with_too_many_digits_is_a_model_error(tmp_path):
+    _assert_model_error(write(tmp_path, sub("value = 0.5", "value = 1" + "0" * 5000)), "")
+
+
+@pytest.mark.parametrize("nested", ["[" * 1000 + "]" * 1000, "{ a = " * 1000 + "1" + " }" * 1000],
+                         ids=["arrays", "inline_tables"])
+def test_deeply_nested_toml_is_a_model_error(tmp_path, nested):
+    _assert_model_error(write(tmp_path, BASE + f"\nextra = {nested}\n"), "")
+
+
+def test_many_mistakes_are_reported_quickly(tmp_path):
+    n = 800
+    text = ('name = "m"\n[states]\n' + "".join(f'x{i} = "s"\n' for i in range(n)) + '[inputs]\nu = "u"\n'
+            "[dynamics]\n" + "".join(f'z{i} = "u"\n' for i in range(n)))
+    path = write(tmp_path, text)  # about 17 kB
+    started = time.perf_counter()
+    with pytest.raises(ModelError):
+        load_model(path)
+    assert time.perf_counter() - started < time_limit(1.0)
+
+
+def test_large_valid_model_loads_quickly(tmp_path):
+    n = 2000
+    text = ('name = "m"\n[states]\n' + "".join(f'x{i} = "s"\n' for i in range(n)) + '[inputs]\nu = "u"\n'
+            "[dynamics]\n" + "".join(f'x{i} = "u"\n' for i in range(n)))
+    started = time.perf_counter()
+    assert load_model(write(tmp_path, text)).n == n
+    assert time.perf_counter() - started < time_limit(2.0)
+
+
+# ------------------------------------------------------------------ the Python builder and dictionaries
+
+def test_build_model_reports_python_source():
+    with pytest.raises(ModelError) as info:
+        build_model(name="m", states={"x": "a"}, inputs={"u": "b"}, dynamics={"x": "u.real"})
+    (problem,) = info.value.problems
+    assert problem.source == "<python>"
+    assert problem.key == "dynamics.x"  # no line numbers without a file
+    assert str(problem).startswith("<python>: dynamics.x: ")
+
+
+def test_build_model_collects_all_problems():
+    with pytest.raises(ModelError) as info:
+        build_model(name="for", states={"x": "a"}, inputs={"u": {"min": 1.0, "max": 0.0}},
+                    dynamics={"x": "u", "y": "u"}, controller={"law": "pid"})
+    assert {p.key for p in info.value.problems} == {"name", "inputs.u", "dynamics.y", "controller.law"}
+
+
+def test_model_from_dict_rejects_non_table():
+    with pytest.raises(ModelError) as info:
+        model_from_dict(["not", "a", "table"], source="src")
+    assert str(info.value) == "src: a model must be a table of sections"
+
+
+def test_build_model_rejects_numpy_int_with_a_problem():
+    np = pytest.importorskip("numpy")
+    with pytest.raises(ModelError) as info:
+        build_model(name="m", states={"x": "a"}, inputs={"u": "b"}, dynamics={"x": "u"},
+                    parameters={"k": np.int64(3)})
+    assert "parameters.k" in str(info.value)
+
+
+def test_build_model_with_numpy_float_parameter():
+    np = pytest.importorskip("numpy")
+    model = build_model(name="m", states={"x": "a"}, inputs={"u": "b"}, dynamics={"x": "k*u"},
+                        parameters={"k": np.float64(0.3)})
+    assert model.parameters[0].exact == sympy.Rational(3, 10)
+
+
+def test_build_model_with_non_string_name():
+    with pytest.raises(ModelError):
+        build_model(name="m", states={1: "a"}, inputs={"u": "b"}, dynamics={"x": "u"})
