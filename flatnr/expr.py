@@ -6,16 +6,21 @@ here by hand, never with ``eval``/``exec``/``compile``, ``sympy.sympify`` or
 evaluate it, so a model file could run ``__import__('os').system(...)`` or
 hang the process with ``2**10**10``. Instead a regular expression scans the
 text into tokens, a Pratt parser with an explicit nesting-depth counter builds
-the result directly from sympy constructors, and every size that sympy would
-evaluate eagerly (powers of numbers, literals) is checked before sympy sees it.
+the result directly from sympy constructors, every size that sympy would
+evaluate eagerly (powers of numbers, literals) is checked before sympy sees it,
+and a time and size budget stops inputs on which sympy's own automatic
+simplification explodes (it is exponential for some nestings).
 """
 from __future__ import annotations
 
 import difflib
+import gc
 import keyword
 import math
 import re
 import sys
+import threading
+import time
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Callable, Mapping, NamedTuple
@@ -35,6 +40,8 @@ MAX_EXPONENT = 64            # |n| in b**n when n is a number and b is not a rat
 MAX_POWER_BITS = 1000        # estimated bits of numerator/denominator of a power of two rationals
 MAX_POWER_LOG10 = 300        # estimated |log10| of a power of two rationals
 MAX_RATIONAL_BITS = 3000     # bits of the denominator of any rational constant
+MAX_TREE_NODES = 20000       # nodes of the result counted as a tree (sympy may blow a DAG up)
+MAX_BUILD_SECONDS = 1.0      # CPU seconds of one parse incl. the predicted next sympy call (GC excluded)
 MAX_NAME_LENGTH = 64
 _FLOAT_MAX = sys.float_info.max
 _FLOAT_MAX_INT = int(_FLOAT_MAX)
@@ -42,19 +49,8 @@ _FLOAT_MAX_INT = int(_FLOAT_MAX)
 
 @dataclass(frozen=True)
 class Function:
-    """A function of the expression language.
-
-    Attributes
-    ----------
-    name, signature : str
-        Name and usage such as ``"atan2(y, x)"`` (for messages).
-    min_args, max_args : int, int or None
-        Allowed argument counts; ``max_args`` None means unlimited.
-    build : callable
-        Builds the sympy result from sympy arguments.
-    condition_args : frozenset of int
-        Indices of arguments that are conditions rather than expressions.
-    """
+    """A function of the language: usage for messages, arity (None: unlimited), sympy builder,
+    and the indices of arguments that are conditions rather than expressions."""
 
     name: str
     signature: str
@@ -74,7 +70,7 @@ class Function:
 
 
 def _min_max(cls: type, pick: Callable) -> Callable[..., sympy.Expr]:
-    """Return a Min/Max builder that skips sympy's quadratic simplification.
+    """Return a Min/Max builder that skips sympy's simplification.
 
     ``sympy.Max(a, b, c, ...)`` compares every pair of arguments through the
     assumptions system (seconds for a few dozen symbols), so we only flatten,
@@ -117,6 +113,9 @@ FUNCTIONS: Mapping[str, Function] = MappingProxyType({f.name: f for f in [
     Function("max", "max(a, b, ...)", 2, None, _min_max(sympy.Max, max)),
     Function("if_else", "if_else(condition, a, b)", 3, 3, _if_else, frozenset({0})),
 ]})
+# Builders whose value is real and finite whenever their arguments are (no numeric re-check needed).
+_BOUNDED = frozenset({sympy.sin, sympy.cos, sympy.atan, sympy.tanh, sympy.sign, sympy.Abs, _if_else,
+                      FUNCTIONS["min"].build, FUNCTIONS["max"].build})
 CONSTANTS: Mapping[str, sympy.Expr] = MappingProxyType({"pi": sympy.pi})
 # Names sympy (its printers, sympify, S/N helpers) treats specially; not constants of the language.
 _SYMPY_SPECIAL = frozenset({"e", "E", "I", "oo", "nan", "inf", "zoo", "S", "N"})
@@ -205,23 +204,20 @@ def _tokenize(text: str) -> list[_Token]:
     """Split ``text`` into tokens; the first problem becomes a "bad" token, raised when reached."""
     tokens: list[_Token] = []
     for m in _TOKEN_RE.finditer(text):
-        kind, word = m.lastgroup, m.group()
+        kind, word, message = m.lastgroup, m.group(), ""
         if kind == "space":
             continue
-        if kind == "tail":  # a number, and the characters glued to it
-            if m.group("tail"):
-                tokens.append(_Token("bad", word, m.start(),
-                                     f"malformed number '{word[:40]}' (put * between a number and a name)"))
-                break
-            kind = "num"
+        if kind == "tail":  # a number, plus any letters, digits or dots glued to it
+            kind = "bad" if m.group("tail") else "num"
+            message = f"malformed number '{word[:40]}' (put * between a number and a name)"
         elif kind == "char":
+            kind = "bad"
             message = _BAD_MESSAGES.get(word, f"unexpected character {word!r} (U+{ord(word):04X}); {_ALLOWED}")
-            tokens.append(_Token("bad", word, m.start(), message))
-            break
         elif kind == "bad":
-            tokens.append(_Token("bad", word, m.start(), _BAD_MESSAGES[word]))
+            message = _BAD_MESSAGES[word]
+        tokens.append(_Token(kind, word, m.start(), message))
+        if kind == "bad":
             break
-        tokens.append(_Token(kind, word, m.start()))
     tokens.append(_Token("end", "", len(text)))
     return tokens
 
@@ -246,38 +242,30 @@ def _bits(r: sympy.Rational) -> float:
     return max(math.log2(abs(r.p)) if r.p else 0.0, math.log2(r.q))
 
 
-def _check_number_power(base: sympy.Rational, exp: sympy.Rational) -> None:
-    """Reject base**exp of two rationals whose exact value would be huge, before sympy computes it."""
-    if base.p == 0 and exp.p < 0:
-        raise ExpressionError("division by zero (0 raised to a negative power)")
-    if base.p == 0 or (abs(base.p) == 1 and base.q == 1):
-        return
-    if abs(float(exp)) * _bits(base) > MAX_POWER_BITS:
-        raise ExpressionError(f"power of numbers is too large to compute exactly "
-                              f"(more than {MAX_POWER_BITS} bits; limit about 1e{MAX_POWER_LOG10})")
-    if abs(float(exp) * (math.log10(abs(base.p)) - math.log10(base.q))) > MAX_POWER_LOG10:
-        raise ExpressionError(f"power of numbers is beyond 1e+-{MAX_POWER_LOG10}")
-
-
 def _rational_bits(factor: sympy.Expr) -> float:
     """Bits of exact rational arithmetic sympy does when an integer power of ``factor`` is taken."""
-    if factor.is_Rational:
-        return _bits(factor)
     if factor.is_Pow and factor.base.is_Rational and factor.exp.is_Rational:
         return abs(float(factor.exp)) * _bits(factor.base)
-    return 0.0
+    return _bits(factor) if factor.is_Rational else 0.0
 
 
 def _check_exponent(exp: sympy.Expr) -> None:
     if (abs(exp.p) > MAX_EXPONENT * exp.q) if exp.is_Rational else abs(float(exp)) > MAX_EXPONENT:
-        raise ExpressionError(f"exponent {float(exp):.6g} is too large (|exponent| may be at most {MAX_EXPONENT} "
-                              "unless the base is a number)")
+        raise ExpressionError(f"exponent {float(exp):.6g} is too large (|exponent| may be at most "
+                              f"{MAX_EXPONENT} unless the base is a number)")
 
 
 def _power(base: sympy.Expr, exp: sympy.Expr) -> sympy.Expr:
     """base**exp, with sizes checked before sympy evaluates anything."""
     if base.is_Rational and exp.is_Rational:
-        _check_number_power(base, exp)
+        if base.p == 0 and exp.p < 0:
+            raise ExpressionError("division by zero (0 raised to a negative power)")
+        if base.p != 0 and (abs(base.p), base.q) != (1, 1):
+            if abs(float(exp)) * _bits(base) > MAX_POWER_BITS:
+                raise ExpressionError(f"power of numbers is too large to compute exactly (more than "
+                                      f"{MAX_POWER_BITS} bits; limit about 1e{MAX_POWER_LOG10})")
+            if abs(float(exp) * (math.log10(abs(base.p)) - math.log10(base.q))) > MAX_POWER_LOG10:
+                raise ExpressionError(f"power of numbers is beyond 1e+-{MAX_POWER_LOG10}")
     elif exp.is_Rational:
         _check_exponent(exp)
         if float(abs(exp)) * sum(_rational_bits(f) for f in sympy.Mul.make_args(base)) > MAX_POWER_BITS:
@@ -313,27 +301,49 @@ def _check_node(node: sympy.Expr) -> None:
     """Reject a freshly built node that is infinite, undefined, too big or a too-high power."""
     if id(node) in _NONFINITE_IDS:  # identity test: sympy's == would sympify
         raise ExpressionError("the result is infinite or undefined (e.g. division by zero, log(0))")
-    if node.is_Rational:
-        if abs(node.p) > _FLOAT_MAX_INT * node.q:
-            raise ExpressionError("a constant is too large for a double")
-        if node.q.bit_length() > MAX_RATIONAL_BITS:
-            raise ExpressionError(f"a constant needs more than {MAX_RATIONAL_BITS} bits to represent exactly")
+    if node.is_Rational and abs(node.p) > _FLOAT_MAX_INT * node.q:
+        raise ExpressionError("a constant is too large for a double")
+    if node.is_Rational and node.q.bit_length() > MAX_RATIONAL_BITS:
+        raise ExpressionError(f"a constant needs more than {MAX_RATIONAL_BITS} bits to represent exactly")
     # sympy merges powers ((x**64)**64 -> x**4096, x**64*x -> x**65): check what it produced
     for part in (node, *node.args) if node.is_Mul else (node,):
         if part.is_Pow and part.exp.is_Rational and not part.base.is_Rational:
             _check_exponent(part.exp)
 
 
+_WARM: list[bool] = []
+
+
+def _warm_up() -> None:
+    """Run each kind of constructor once, so sympy's lazy imports (tens of ms) are never timed."""
+    x = sympy.Dummy("x")
+    for function in FUNCTIONS.values():
+        args = ([sympy.Lt(x, 1)] if function.condition_args else []) + [2 * x + 1, x - 2, x]
+        function.build(*args[:function.min_args])
+    sympy.Or(sympy.And(sympy.Le(x, 1), sympy.Gt(x, -1)), sympy.Not(sympy.Ge(x, 2)))
+    _numeric(sympy.sqrt(2) * sympy.pi + sympy.exp(sympy.Rational(1, 3)))
+    _WARM.append(True)
+
+
 def _is_condition(value: sympy.Basic) -> bool:
     return isinstance(value, Boolean) and not isinstance(value, sympy.Expr)  # sympy.Symbol is both
+
+
+def _need(value: sympy.Basic, condition: bool, token: _Token, where: str) -> sympy.Basic:
+    """Return ``value`` if it is a condition (or an expression, as asked), else raise."""
+    if condition and not _is_condition(value):
+        raise ExpressionError(f"{where} needs a condition (a comparison such as x < 1), got an expression",
+                              token.pos)
+    if not condition and not isinstance(value, sympy.Expr):
+        raise ExpressionError(f"{where} needs an expression, got a condition", token.pos)
+    return value
 
 
 def _undeclared(name: str, symbols: Mapping[str, sympy.Symbol]) -> str:
     close = difflib.get_close_matches(name, [s for s in symbols if isinstance(s, str)], n=3)
     hint = {"e": "write exp(1) for Euler's number", "E": "write exp(1) for Euler's number",
-            "I": "complex numbers are not supported"}.get(name, "")
-    if name in ("inf", "oo", "nan", "zoo"):
-        hint = "infinite and undefined values are not allowed"
+            "I": "complex numbers are not supported", "inf": "infinite values are not allowed",
+            "oo": "infinite values are not allowed", "nan": "undefined values are not allowed"}.get(name, "")
     if close:
         hint = "did you mean " + " or ".join(f"'{c}'" for c in close) + "?"
     return f"undeclared name '{name}'" + (f"; {hint}" if hint else "")
@@ -354,16 +364,34 @@ _CHAINS = {"or": (("or",), sympy.Or), "and": (("and",), sympy.And),
 class _Parser:
     """Pratt parser building sympy objects directly; one instance per parse.
 
-    Recursion happens only through nesting constructs, each counted by
-    ``enter``, so the Python stack stays within about 8 frames per level.
+    Recursion happens only through nesting constructs, each counted by ``nested``,
+    so the Python stack stays within about 9 frames per level. Every sympy call
+    goes through ``build``, which times it: sympy's automatic evaluation is
+    exponential for some nestings (tanh(tanh(...)) through its assumptions
+    system) and no structural limit is both safe and generous. The clock is the
+    thread's CPU time minus garbage-collection pauses (the parser is a gc
+    callback during the parse), so machine load and collections do not count.
     """
 
     def __init__(self, text: str, symbols: Mapping[str, sympy.Symbol]):
         self.tokens = _tokenize(text)
-        self.index = 0
-        self.depth = 0
+        self.index = self.depth = 0
         self.symbols = symbols
-        self.constant: dict[sympy.Basic, bool] = {}
+        self.measured: dict[sympy.Basic, tuple[bool, int]] = {}
+        self.slowest: dict[sympy.Basic, tuple[float, float]] = {}  # see build
+        self.thread, self.paused, self.gc_started = threading.get_ident(), 0.0, 0.0
+        self.started = time.thread_time()  # CPU time of this thread: other processes' load does not count
+
+    def on_gc(self, phase: str, info: dict) -> None:
+        if threading.get_ident() != self.thread:
+            return
+        if phase == "start":
+            self.gc_started = time.thread_time()
+        else:
+            self.paused += time.thread_time() - self.gc_started
+
+    def clock(self) -> float:
+        return time.thread_time() - self.started - self.paused
 
     def peek(self) -> _Token:
         return self.tokens[self.index]
@@ -375,11 +403,15 @@ class _Parser:
         self.index += 1
         return token
 
-    def enter(self, token: _Token) -> None:
+    def nested(self, token: _Token, min_bp: int) -> sympy.Basic:
+        """Parse one level deeper (inside parentheses, a call, a unary operator or an exponent)."""
         self.depth += 1
         if self.depth > MAX_DEPTH:
             raise ExpressionError(f"expression is nested too deeply (more than {MAX_DEPTH} levels of "
                                   "parentheses, calls, unary operators or powers)", token.pos)
+        value = self.parse(min_bp)
+        self.depth -= 1
+        return value
 
     def unexpected(self, token: _Token, expected: str = "") -> None:
         suffix = f"; expected {expected}" if expected else ""
@@ -400,38 +432,54 @@ class _Parser:
                 raise ExpressionError(f"'{opened.text}' opened here is never closed", opened.pos)
             self.unexpected(self.peek(), "')'")
         self.advance()
-        self.depth -= 1
 
-    def is_constant(self, node: sympy.Basic) -> bool:
-        """True if ``node`` has no symbols; memoized so deep trees are not rescanned per node."""
-        known = self.constant.get(node)
+    def measure(self, node: sympy.Basic) -> tuple[bool, int]:
+        """(has no symbols, size as a tree), memoized so shared subtrees are visited once.
+
+        The tree size matters because sympy rewrites e.g. sin(atan(u)) to u/sqrt(u**2 + 1),
+        which doubles the tree at every level of nesting while the DAG stays small.
+        """
+        known = self.measured.get(node)
         if known is None:
-            known = not node.is_Symbol if node.is_Atom else all(self.is_constant(a) for a in node.args)
-            self.constant[node] = known
+            parts = [self.measure(a) for a in node.args]
+            known = (not node.is_Symbol if node.is_Atom else all(c for c, _ in parts),
+                     1 + sum(n for _, n in parts))
+            self.measured[node] = known
         return known
 
     def build(self, pos: int, fn: Callable, *args: sympy.Basic) -> sympy.Basic:
         """Call a sympy constructor and check the node; every failure becomes ExpressionError at ``pos``."""
+        start = self.clock()
         try:
             node = fn(*args)
+            constant, size = self.measure(node)
+            if size > MAX_TREE_NODES:
+                raise ExpressionError(f"expression grows beyond {MAX_TREE_NODES} nodes when sympy simplifies "
+                                      "it (nested sin(atan(...)) and similar do that); simplify it")
             if isinstance(node, sympy.Expr):
                 _check_node(node)
-                if not node.is_Rational and self.is_constant(node):
+                if fn not in _BOUNDED and not node.is_Rational and constant:
                     _numeric(node)
         except ExpressionError as exc:
             raise ExpressionError(exc.message, pos if exc.position is None else exc.position) from None
         except Exception as exc:  # sympy signals impossible operations with many exception types
-            raise ExpressionError(f"cannot build this expression: {exc}", pos) from None
+            raise ExpressionError(f"cannot build this expression: {' '.join(str(exc).split())[:200]}",
+                                  pos) from None
+        end = self.clock()
+        # sympy's cost can grow by a constant factor per nesting level. For each node keep the
+        # slowest call that built it and how much slower that call was than the slowest call
+        # inside its arguments; expect the next such call above to be that factor slower again.
+        step = end - start
+        inner, growth = max((self.slowest.get(a, (0.0, 1.0)) for a in args if isinstance(a, sympy.Basic)),
+                            default=(0.0, 1.0))
+        if step > inner:
+            inner, growth = step, min(8.0, step / inner) if inner > 0.005 else 1.0
+        self.slowest[node] = (inner, growth)
+        if end + (inner * growth if self.depth else 0.0) > MAX_BUILD_SECONDS:
+            raise ExpressionError("expression is too expensive for sympy to evaluate (typical causes: deeply "
+                                  "nested functions such as tanh(tanh(...)), very long and/or chains); "
+                                  "simplify it", pos)
         return node
-
-    @staticmethod
-    def need(value: sympy.Basic, condition: bool, token: _Token, where: str) -> sympy.Basic:
-        if condition and not _is_condition(value):
-            raise ExpressionError(f"{where} needs a condition (a comparison such as x < 1), "
-                                  "got an expression", token.pos)
-        if not condition and not isinstance(value, sympy.Expr):
-            raise ExpressionError(f"{where} needs an expression, got a condition", token.pos)
-        return value
 
     def parse(self, min_bp: int) -> sympy.Basic:
         left = self.prefix()
@@ -450,20 +498,18 @@ class _Parser:
                 left = self.chain(left, bp)
             else:  # "**"
                 self.advance()
-                self.enter(token)
-                exponent = self.need(self.parse(7), False, token, "'**'")
-                self.depth -= 1
-                left = self.build(token.pos, _power, self.need(left, False, token, "'**'"), exponent)
+                exponent = _need(self.nested(token, 7), False, token, "'**'")
+                left = self.build(token.pos, _power, _need(left, False, token, "'**'"), exponent)
 
     def chain(self, left: sympy.Basic, bp: int) -> sympy.Basic:
         """A run of same-precedence operators, built with one Add/Mul/And/Or call (not pairwise)."""
         first = self.peek()
         ops, combine = _CHAINS[first.text]
         condition = combine in (sympy.And, sympy.Or)
-        items = [self.need(left, condition, first, f"'{first.text}'")]
+        items = [_need(left, condition, first, f"'{first.text}'")]
         while self.peek().text in ops:
             token = self.advance()
-            item = self.need(self.parse(bp + 1), condition, token, f"'{token.text}'")
+            item = _need(self.parse(bp + 1), condition, token, f"'{token.text}'")
             if token.text == "-":
                 item = self.build(token.pos, sympy.Mul, sympy.S.NegativeOne, item)
             elif token.text == "/":
@@ -476,11 +522,10 @@ class _Parser:
     def comparison(self, left: sympy.Basic) -> sympy.Basic:
         """``a < b <= c`` becomes And(a < b, b <= c), as in Python."""
         first = self.peek()
-        items = [self.need(left, False, first, f"'{first.text}'")]
-        parts = []
+        items, parts = [_need(left, False, first, f"'{first.text}'")], []
         while self.peek().text in _COMPARE:
             token = self.advance()
-            items.append(self.need(self.parse(5), False, token, f"'{token.text}'"))
+            items.append(_need(self.parse(5), False, token, f"'{token.text}'"))
             parts.append(self.build(token.pos, _COMPARE[token.text], items[-2], items[-1]))
         return parts[0] if len(parts) == 1 else self.build(first.pos, sympy.And, *parts)
 
@@ -489,51 +534,45 @@ class _Parser:
         if token.kind == "num":
             return self.build(token.pos, _number, self.advance().text)
         if token.kind == "name":
-            return self.name()
+            return self.name(self.advance())
         if token.text == "(":
-            self.enter(self.advance())
+            self.advance()
             if self.peek().text == ")":
                 raise ExpressionError("empty parentheses", token.pos)
-            inner = self.parse(0)
+            inner = self.nested(token, 0)
             self.close(token)
             return inner
         if token.text in ("-", "+"):
-            self.enter(self.advance())
-            operand = self.need(self.parse(7), False, token, f"unary '{token.text}'")
-            self.depth -= 1
+            self.advance()
+            operand = _need(self.nested(token, 7), False, token, f"unary '{token.text}'")
             return operand if token.text == "+" else self.build(token.pos, sympy.Mul, sympy.S.NegativeOne,
                                                                  operand)
         if token.kind == "end" and self.index == 0:
             raise ExpressionError("empty expression", 0)
         self.unexpected(token, "a number, name or '('")
 
-    def name(self) -> sympy.Basic:
-        token = self.advance()
-        name = token.text
+    def name(self, token: _Token) -> sympy.Basic:
+        name, pos = token.text, token.pos
         if "__" in name:
-            raise ExpressionError(f"names containing '__' are not allowed ('{name}')", token.pos)
+            raise ExpressionError(f"names containing '__' are not allowed ('{name}')", pos)
         if name == "not":
-            self.enter(token)
-            operand = self.need(self.parse(3), True, token, "'not'")
-            self.depth -= 1
-            return self.build(token.pos, sympy.Not, operand)
+            return self.build(pos, sympy.Not, _need(self.nested(token, 3), True, token, "'not'"))
         if name in ("and", "or"):
-            raise ExpressionError(f"'{name}' needs a condition on its left", token.pos)
+            raise ExpressionError(f"'{name}' needs a condition on its left", pos)
         if name in ("True", "False"):
-            raise ExpressionError(f"'{name}' is not an expression; write a comparison such as x > 0", token.pos)
+            raise ExpressionError(f"'{name}' is not an expression; write a comparison such as x > 0", pos)
         if name in _PYTHON_KEYWORDS:
-            raise ExpressionError(f"'{name}' is a Python keyword; Python code is not allowed in expressions",
-                                  token.pos)
+            raise ExpressionError(f"'{name}' is a Python keyword; Python code is not allowed in expressions", pos)
         if self.peek().text == "(":
             return self.call(token)
         if name in CONSTANTS:
             return CONSTANTS[name]
         if name in FUNCTIONS:
             raise ExpressionError(f"'{name}' is a function; call it with parentheses: "
-                                  f"{FUNCTIONS[name].signature}", token.pos)
+                                  f"{FUNCTIONS[name].signature}", pos)
         if name not in RESERVED_NAMES and name in self.symbols:
             return self.symbols[name]
-        raise ExpressionError(_undeclared(name, self.symbols), token.pos)
+        raise ExpressionError(_undeclared(name, self.symbols), pos)
 
     def call(self, token: _Token) -> sympy.Basic:
         name, function = token.text, FUNCTIONS.get(token.text)
@@ -546,13 +585,11 @@ class _Parser:
             raise ExpressionError(f"function '{name}' is not allowed; {hint}allowed functions: "
                                   + ", ".join(sorted(FUNCTIONS)), token.pos)
         opened = self.advance()
-        self.enter(opened)
         args: list[sympy.Basic] = []
         while self.peek().text != ")" or args:
             start = self.peek()
-            value = self.parse(0)
-            args.append(self.need(value, len(args) in function.condition_args, start,
-                                  f"argument {len(args) + 1} of {name}"))
+            args.append(_need(self.nested(opened, 0), len(args) in function.condition_args, start,
+                              f"argument {len(args) + 1} of {name}"))
             if self.peek().text != ",":
                 break
             self.advance()
@@ -569,22 +606,25 @@ def _parse(text: str, symbols: Mapping[str, sympy.Symbol], condition: bool) -> s
         raise TypeError(f"expression text must be a str, got {type(text).__name__}")
     if len(text) > MAX_LENGTH:
         raise ExpressionError(f"expression is too long ({len(text)} characters; limit {MAX_LENGTH})")
+    if not _WARM:
+        _warm_up()
     parser = _Parser(text, symbols)
+    gc.callbacks.append(parser.on_gc)
     try:
         value = parser.parse(0)
     except RecursionError:  # only possible when the caller's own stack is already nearly exhausted
         raise ExpressionError("expression is nested too deeply") from None
+    finally:
+        gc.callbacks.remove(parser.on_gc)
     end = parser.peek()
-    if end.text == ")":
-        raise ExpressionError("unmatched ')'", end.pos)
-    if end.text == ",":
-        raise ExpressionError("',' outside a function call", end.pos)
+    if end.text in (")", ","):
+        raise ExpressionError("unmatched ')'" if end.text == ")" else "',' outside a function call", end.pos)
     if condition and not _is_condition(value):
         raise ExpressionError("expected a condition (a comparison such as x < 1), got an expression")
     if not condition and not isinstance(value, sympy.Expr):
         raise ExpressionError("expected an expression, got a condition; comparisons belong in "
                               "conditions and in the first argument of if_else")
-    if value.has(*_NONFINITE) or value.has(sympy.I):
+    if value.has(*_NONFINITE, sympy.I):
         raise ExpressionError("the result is infinite, undefined or complex; only finite real values "
                               "are allowed")
     return value
@@ -596,10 +636,11 @@ def parse_expression(text: str, symbols: Mapping[str, sympy.Symbol]) -> sympy.Ex
     Parameters
     ----------
     text : str
-        Expression text (at most 5000 characters).
+        Expression text, at most 5000 characters.
     symbols : Mapping[str, sympy.Symbol]
         The declared names; any other name is an error. Reserved names
-        (functions, ``pi``, ``e``, ...) are never looked up here.
+        (functions, ``pi``, ``e``, ...) are never looked up here. Symbols
+        declared ``real=True`` make sympy's evaluation much cheaper.
 
     Returns
     -------
@@ -635,9 +676,7 @@ def parse_condition(text: str, symbols: Mapping[str, sympy.Symbol]) -> Boolean:
 
     Raises
     ------
-    ExpressionError
-        For every problem in ``text``.
-    TypeError
-        If ``text`` is not a str.
+    ExpressionError, TypeError
+        As for `parse_expression`.
     """
     return _parse(text, symbols, condition=True)

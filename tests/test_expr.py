@@ -1,7 +1,6 @@
 """Tests of the expression parser (flatnr.expr)."""
 from __future__ import annotations
 
-from conftest import time_limit
 import functools
 import gc
 import math
@@ -15,11 +14,13 @@ import sympy
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
+from conftest import time_limit
 from flatnr.errors import ExpressionError
 from flatnr.expr import FUNCTIONS, RESERVED_NAMES, identifier_problem, parse_condition, parse_expression
 
 NAMES = ["x", "y", "z", "theta", "v", "m", "g", "M", "L", "px_d2"]
-SYMS = {n: sympy.Symbol(n) for n in NAMES}
+SYMS = {n: sympy.Symbol(n) for n in NAMES}  # no assumptions: the slow case for sympy's evaluation
+REAL_SYMS = {n: sympy.Symbol(n, real=True) for n in NAMES}  # what flatnr.model.make_symbol creates
 x, y, z, theta, v, m, g, M, L = (SYMS[n] for n in NAMES[:9])
 R = sympy.Rational
 
@@ -309,18 +310,19 @@ def decorated(draw, text: str) -> str:
     return text
 
 
-@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@pytest.mark.parametrize("symbols", [SYMS, REAL_SYMS], ids=["plain", "real"])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(tree=trees(), env=st.fixed_dictionaries({n: st.floats(0.1, 3.0) for n in VALUE_SYMS}), data=st.data())
-def test_random_trees_match_python_math(tree, env, data):
+def test_random_trees_match_python_math(symbols, tree, env, data):
     text, fn = tree
     try:
         expected = fn(env)
     except (Reject, ValueError, OverflowError, ZeroDivisionError):
         assume(False)
     text = data.draw(decorated(text))
-    result = parse_expression(text, SYMS)
+    result = parse_expression(text, symbols)
     assert not floats_in(result)
-    got = float(result.subs({SYMS[n]: sympy.Float(value) for n, value in env.items()}))
+    got = float(result.subs({symbols[n]: sympy.Float(value) for n, value in env.items()}))
     assert math.isclose(got, expected, rel_tol=1e-9, abs_tol=1e-9), (text, got, expected)
 
 
@@ -532,6 +534,71 @@ def test_deep_caller_stack_gets_expression_error_not_recursion_error():
     spare = 40  # too few frames for 64 levels of nesting
     with pytest.raises(ExpressionError, match="nested too deeply|recursion"):
         run_with_deep_stack(sys.getrecursionlimit() - stack_depth() - spare, lambda: parse_expression(text, SYMS))
+
+
+# ---------------------------------------------------------------- sympy's own blow-ups
+
+def test_exponential_sympy_evaluation_is_stopped():
+    """sympy's assumptions make nested hyperbolic functions exponential; the parser stops them."""
+    for function in ("tanh", "cosh"):
+        text = f"{function}(" * 40 + "x" + ")" * 40
+        start = time.perf_counter()
+        with pytest.raises(ExpressionError, match="too expensive"):
+            parse_expression(text, SYMS)
+        assert time.perf_counter() - start < time_limit(3.0)
+
+
+def test_exponential_tree_growth_is_stopped():
+    text = "sin(atan(" * 20 + "x" + "))" * 20  # sympy rewrites sin(atan(u)) to u/sqrt(u**2 + 1)
+    with pytest.raises(ExpressionError, match="grows beyond"):
+        parse_expression(text, SYMS)
+
+
+def test_moderate_nesting_still_parses():
+    for text in ["tanh(tanh(tanh(x)))", "cosh(sinh(x + y))", "sin(atan2(y*z, cosh(sin(atan2(z, y)))))",
+                 "sqrt(1 + tan(atan2(y, x))**2)", "exp(-log(abs(x) + 1))", "sin(" * 64 + "x" + ")" * 64]:
+        assert isinstance(parse_expression(text, SYMS), sympy.Expr)
+
+
+def test_min_max_with_many_arguments_is_fast():
+    text = "max(" + ", ".join(f"{i}*x + y" for i in range(300)) + ")"
+    start = time.perf_counter()
+    result = parse_expression(text, SYMS)
+    assert time.perf_counter() - start < time_limit(0.5)
+    assert isinstance(result, sympy.Max) and len(result.args) == 300
+    assert parse_expression("min(x, 2, pi, 0.5, x)", SYMS) == sympy.Min(x, R(1, 2))
+    assert parse_expression("max(sin(1), cos(1))", SYMS) == sympy.sin(1)
+
+
+def test_gc_callbacks_are_restored():
+    before = list(gc.callbacks)
+    for text in ["x + y", "x +", "log(0)", "x" * 6000]:
+        try:
+            parse_expression(text, SYMS)
+        except ExpressionError:
+            pass
+    assert gc.callbacks == before
+
+
+def test_real_symbols_are_used_as_given():
+    real = {"x": sympy.Symbol("x", real=True)}
+    assert parse_expression("sqrt(x**2)", real) == sympy.Abs(real["x"])
+    assert parse_expression("sqrt(x**2)", {"x": x}) == sympy.sqrt(x**2)
+
+
+def test_source_calls_no_eval():
+    import inspect
+    import io
+    import tokenize
+
+    import flatnr.expr
+
+    tokens = [t for t in tokenize.generate_tokens(io.StringIO(inspect.getsource(flatnr.expr)).readline)
+              if t.type in (tokenize.NAME, tokenize.OP)]
+    banned = {"eval", "exec", "compile", "sympify", "parse_expr", "__import__", "S"}
+    calls = [(tokens[i - 2].string if i >= 2 else "", t.string) for i, t in enumerate(tokens[:-1])
+             if t.string in banned and tokens[i + 1].string == "("]
+    assert all(call == ("re", "compile") for call in calls), calls  # re.compile of our own patterns only
 
 
 # ---------------------------------------------------------------- performance
