@@ -107,6 +107,13 @@ class _Algebraic:
     def _root(self, base):
         # one symbol per radicand, whatever its printed form: (a + b)**2 + c and a**2 + 2*a*b + ... agree
         base = self.reduce(base)  # normal form modulo the relations known so far (trig included)
+        # sqrt(m**2 * X) = m * sqrt(X) for positive factors, so both forms share sqrt(X)
+        content, rest = [], []
+        for factor in sympy.Mul.make_args(sympy.factor_terms(base)):
+            (content if factor.is_positive else rest).append(factor)
+        if content and rest:
+            outer = self.conv(sympy.sqrt(sympy.Mul(*content)))
+            return outer * self._root(sympy.expand(sympy.Mul(*rest)))
         if base not in self.roots:
             s = sympy.Dummy("r")
             self.roots[base] = s
@@ -141,9 +148,15 @@ class _Algebraic:
 def _algebraic_zero(expr: sympy.Expr) -> bool:
     expr = sympy.expand_trig(expr)
     alg = _Algebraic()
-    converted = alg.conv(expr)
-    numerator, _ = sympy.fraction(sympy.together(converted))
-    return alg.reduce(numerator) == 0
+    numerator, _ = sympy.fraction(sympy.together(alg.conv(expr)))
+    for _ in range(4):
+        reduced = alg.reduce(numerator)
+        if reduced == 0:
+            return True
+        # lowering powers can leave rational sub-terms (parameters in denominators, ...);
+        # bring them over one denominator again and reduce the new numerator
+        numerator, _ = sympy.fraction(sympy.cancel(sympy.together(reduced)))
+    return False
 
 
 def prove_zero(expr: sympy.Expr, seconds: float = 5.0) -> str:

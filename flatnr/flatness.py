@@ -181,7 +181,9 @@ def _points(model: Model, channels: Sequence[Channel], jets: Sequence[sympy.Symb
     symbols = set(model.x) | set(model.u) | set(jets) | {s for c in channels for s in c.flag}
     for i in range(n):
         pt = {s: sympy.Float(rng.uniform(0.3, 1.7) * rng.choice([-1, 1])) for s in symbols}
-        pt.update({s: sympy.Float(v) for s, v in params.items()})
+        # parameters random too (with their sign): identities must hold for every parameter value,
+        # and a nominal mass of 1 would hide a missing factor of the mass
+        pt.update({s: sympy.Float(rng.uniform(0.5, 2.0) * (1 if v >= 0 else -1)) for s, v in params.items()})
         generic.append(pt)
     return tuple(manifold), tuple(generic)
 

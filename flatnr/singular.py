@@ -33,7 +33,8 @@ def _conditions(expr: sympy.Expr):
 
 def _factors(expr: sympy.Expr):
     """Non-constant factors of ``expr`` that can vanish (positive parameters and constants dropped)."""
-    _, factors = sympy.factor_list(expr) if expr.is_polynomial() else (1, [(expr, 1)])
+    listed = attempt(0.5, sympy.factor_list, expr) if expr.is_polynomial() else None
+    _, factors = listed if listed is not None else (1, [(expr, 1)])
     for factor, _ in factors:
         if factor.is_number or factor.is_positive:
             continue
@@ -65,10 +66,13 @@ def singular_set(t):
 
     maps = list(t.state_map) + list(t.input_map) + [t.jet_maps[s] for s in t.compensator if s in t.jet_maps]
     forward = {s: e for c in t.channels for s, e in zip(c.flag, c.forward)}
-    seen, out = set(), []
+    seen, raw, out = set(), set(), []
     for expr in maps:
         for cond, cause in _conditions(expr):
-            for factor in _factors(nice(cond, seconds=0.3) if sympy.count_ops(cond) < 80 else cond):
+            if cond in raw:
+                continue  # the same denominator recurs throughout a map
+            raw.add(cond)
+            for factor in _factors(cond):
                 key = _key(factor)
                 if key in seen:
                     continue

@@ -37,6 +37,7 @@ from .timeout import attempt
 Point = Mapping[sympy.Symbol, float]
 TRIG = (sympy.sin, sympy.cos)
 _DEBUG = False
+PAIR_MAX_OPS = 120
 
 
 @dataclass(frozen=True)
@@ -123,15 +124,19 @@ def _is_zero(expr: sympy.Expr, points: Sequence[Point]) -> bool:
     return bool(np.all(np.isfinite(val)) and np.all(np.abs(val) <= 1e-9 * scale))
 
 
-def nice(expr: sympy.Expr, seconds: float = 0.5, budget: int = 80) -> sympy.Expr:
+def nice(expr: sympy.Expr, seconds: float = 0.5, budget: int = 80, large: int = 250) -> sympy.Expr:
     """The shortest of a few simplifications, bounded in time.
 
-    sympy.simplify is only tried on expressions up to ``budget`` operations:
-    above that it dominates run time without shortening the large maps.
+    sympy.simplify is only tried up to ``budget`` operations and cancel up to
+    ``large``: above those sizes they dominate the run time (seconds per map on
+    the PVTOL) without shortening the maps.
     """
+    ops = sympy.count_ops(expr)
     candidates = [expr]
-    fns = [sympy.cancel, sympy.factor_terms]
-    if sympy.count_ops(expr) <= budget:
+    fns = [sympy.factor_terms]
+    if ops <= large:
+        fns.insert(0, sympy.cancel)
+    if ops <= budget:
         fns.append(sympy.simplify)
     for fn in fns:
         out = attempt(seconds, fn, expr)
@@ -167,6 +172,7 @@ class _Work:
         self.steps: list[Step] = []
         self.differentiated: set[sympy.Symbol] = set()
         self.failed: set = set()   # (move, equations, ...) already tried without success
+        self.linear_cache: dict = {}
 
     def unknowns(self, expr: sympy.Expr) -> set:
         return (expr.free_symbols & self.pb.unknowns) - set(self.solved)
@@ -261,11 +267,11 @@ def _nonsingular(matrix: sympy.Matrix, points: Sequence[Point]) -> bool:
 def _linear(work: _Work) -> bool:
     """Solve k equations affine in k unknowns with known coefficients."""
     def linear_unknowns(eq: _Eq):
-        unk = work.unknowns(eq.expr)
-        for u in unk:
-            if work.unknowns(sympy.diff(eq.expr, u)):
-                return None
-        return unk
+        # pool equations never contain solved unknowns, so the answer per expression is stable
+        if eq.expr not in work.linear_cache:
+            unk = work.unknowns(eq.expr)
+            work.linear_cache[eq.expr] = None if any(work.unknowns(sympy.diff(eq.expr, u)) for u in unk) else unk
+        return work.linear_cache[eq.expr]
 
     for eqs, unk in _subsets(work.pool, linear_unknowns):
         exprs = [e.expr for e in eqs]
@@ -313,7 +319,9 @@ def _split_known(expr: sympy.Expr, unknown: set, extra: Sequence[sympy.Symbol]):
 
 def _pair(work: _Work) -> bool:
     """Peel th = atan2(.,.) from two equations of the form  G1 + A sin th = 0, G2 + A cos th = 0."""
-    pool = [e for e in work.pool if len(work.unknowns(e.expr)) >= 1]
+    # an equation of the form G + A*sin(th) is short; the long top-level equations (jerk, ...) never
+    # are, and trying them in pairs was most of the quadrotor's solve time
+    pool = [e for e in work.pool if work.unknowns(e.expr) and sympy.count_ops(e.expr) <= PAIR_MAX_OPS]
     for e1, e2 in itertools.combinations(pool, 2):
         if work.unknowns(e1.expr) != work.unknowns(e2.expr):
             continue  # the common factor A carries the same unknowns into both equations
@@ -339,6 +347,9 @@ def _try_pair(work: _Work, e1: _Eq, e2: _Eq, th: sympy.Symbol) -> bool:
     G2, H2 = _split_known(c2, unk, (S, C))
     if G1 == 0 and G2 == 0:
         return False
+    # make each unknown part primitive (T*cos(th)*cos(ph)/m and T*sin(th)*cos(ph) share A = T*cos(ph)
+    # only once the known factor 1/m is divided out)
+    (G1, H1), (G2, H2) = _primitive(G1, H1, unk | {S, C}), _primitive(G2, H2, unk | {S, C})
     t = sympy.Dummy("t")
     trig = {S: sympy.sin(t), C: sympy.cos(t)}
     generic = [{**pt, t: sympy.Float(np.random.default_rng(i).uniform(-3, 3))} for i, pt in enumerate(work.pb.generic[:4])]
@@ -358,23 +369,52 @@ def _try_pair(work: _Work, e1: _Eq, e2: _Eq, th: sympy.Symbol) -> bool:
         angle = sympy.atan2(sgn * sin_arg, sgn * cos_arg)
         if not _matches(angle, th, work.pb.manifold, angle=True):
             continue
-        angle = sympy.atan2(nice(sgn * sin_arg), nice(sgn * cos_arg))
+        angle = sympy.atan2(*_drop_positive_common(nice(sgn * sin_arg), nice(sgn * cos_arg)))
         magnitude = sgn * sympy.sqrt(_sum_of_squares(G1, G2))
         used = [e1, e2]
         work.record("pair", {th: angle}, used)
-        new = (nice(A) - magnitude).xreplace(work.solved)
-        if work.unknowns(new):
-            work.pool.append(_Eq(new, f"|{e1.origin}, {e2.origin}|"))
+        factor = nice(A).xreplace(work.solved)
+        unk = work.unknowns(factor)
+        slope = sympy.diff(factor, next(iter(unk))) if len(unk) == 1 else None
+        if slope is not None and not work.unknowns(slope):
+            # A is c*u + d for one unknown u (the thrust, the speed): solve it from the magnitude as
+            # written, before another equation gives it in a longer form
+            (u,) = unk
+            work.record("pair", {u: nice((magnitude - factor.xreplace({u: 0})) / slope)}, [])
+        elif work.unknowns(factor - magnitude):
+            work.pool.append(_Eq(factor - magnitude, f"|{e1.origin}, {e2.origin}|"))
         return True
     return False
 
 
+def _drop_positive_common(a: sympy.Expr, b: sympy.Expr):
+    """atan2(m*a, m*b) = atan2(a, b) for a positive common factor m (a mass, a length)."""
+    fa, fb = sympy.Mul.make_args(sympy.factor_terms(a)), sympy.Mul.make_args(sympy.factor_terms(b))
+    common = [f for f in fa if f.is_positive and f in fb]
+    if not common:
+        return a, b
+    c = sympy.Mul(*common)
+    return sympy.factor_terms(a / c), sympy.factor_terms(b / c)
+
+
+def _primitive(G: sympy.Expr, H: sympy.Expr, unknown: set):
+    """Divide G + H = 0 by the known factor common to all terms of H."""
+    content, _ = sympy.factor_terms(H).as_independent(*unknown, as_Add=False)
+    if content == 0 or content == 1:
+        return G, H
+    return sympy.expand(G / content), sympy.expand(H / content)
+
+
 def _sum_of_squares(a: sympy.Expr, b: sympy.Expr) -> sympy.Expr:
-    """a**2 + b**2 in its shortest form; trigsimp removes cos(psi)**2 + sin(psi)**2 of flag angles."""
-    total = sympy.expand(a ** 2 + b ** 2)
+    """a**2 + b**2 in its shortest form: as written, or expanded with cos(psi)**2 + sin(psi)**2 = 1
+    removed by trigsimp (the quadrotor's thrust m**2 (x''**2 + y''**2) + (z'' + g)**2)."""
+    written = a ** 2 + b ** 2
+    candidates = [written, nice(written)]
+    total = sympy.expand(written)
     if total.has(sympy.sin, sympy.cos):
         total = attempt(2.0, sympy.trigsimp, total, default=total)
-    return nice(sympy.factor_terms(total))
+    candidates.append(sympy.factor_terms(total))
+    return min(candidates, key=lambda e: (sympy.count_ops(e), len(str(e))))
 
 
 def _inverse_candidates(eq: sympy.Expr, w: sympy.Symbol) -> list[sympy.Expr]:

@@ -72,12 +72,8 @@ class _FlagJacobian:
         h = to_casadi([o.expr.subs(values) for o in outputs], bind)
         z = casadi.vertcat(x, *jets[:-1])
         zdot = casadi.vertcat(f, *jets[1:])
-        self.flags = []
-        for hi in h:
-            chain = [hi]
-            for _ in range(max_order):
-                chain.append(casadi.jtimes(chain[-1], z, zdot))
-            self.flags.append(chain)
+        self.z, self.zdot = z, zdot
+        self.flags = [[hi] for hi in h]  # extended on demand by _chain: high orders are costly
         self.x, self.jets = x, jets
         self.names = list(model.state_names) + list(model.input_names)
         rng = np.random.default_rng(seed)
@@ -89,10 +85,16 @@ class _FlagJacobian:
             rest = rng.uniform(-1.0, 1.0, m * max_order).tolist()
             self.points.append(np.array(xs + us + rest))
 
+    def _chain(self, i: int, order: int) -> list:
+        chain = self.flags[i]
+        while len(chain) <= order:
+            chain.append(casadi.jtimes(chain[-1], self.z, self.zdot))
+        return chain
+
     def analyse(self, orders: Sequence[int]) -> tuple[int, int, int, np.ndarray, int | None]:
         """(rows, columns, rank, recovered mask over x and u, first dependent row or None)."""
         top = max(orders)
-        rows = [self.flags[i][k] for i, K in enumerate(orders) for k in range(K + 1)]
+        rows = [self._chain(i, K)[k] for i, K in enumerate(orders) for k in range(K + 1)]
         cols = casadi.vertcat(self.x, *self.jets[:max(top, 1)])
         allvars = casadi.vertcat(self.x, *self.jets)
         fn = casadi.Function("J", [allvars], [casadi.jacobian(casadi.vertcat(*rows), cols)])

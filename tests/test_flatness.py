@@ -60,13 +60,25 @@ def test_not_flat_models_say_why(name, fragment):
     assert fragment in t.reason
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name, orders", [("overhead_crane", (4, 4)), ("pvtol", (4, 4)),
-                                          ("quadrotor", (3, 3, 3, 1))])
+@pytest.mark.parametrize("name, orders", [("overhead_crane", (4, 4)), ("pvtol", (4, 4))])
 def test_hard_flat_models(name, orders):
     t = _derive(name, timeout=300)
     assert t.flat and t.closed_form and t.orders == orders
-    assert t.certificate.numeric_ok
+    assert t.certificate.ok and t.certificate.symbolic
+
+
+def test_quadrotor_hand_forms():
+    t = _derive("quadrotor", timeout=300)
+    assert t.flat and t.closed_form and t.orders == (3, 3, 3, 1)
+    assert t.certificate.ok and t.certificate.symbolic
+    ax, ay, az, yaw = (jet("fx", 2), jet("fy", 2), jet("fz", 2), sympy.Symbol("fpsi", real=True))
+    m, g = t.model.p
+    thrust = t.input_map[0]
+    # T = m |a + g e3|: the mass must appear exactly once (a nominal mass of 1 once hid a wrong power)
+    assert sympy.simplify(thrust - m * sympy.sqrt(ax ** 2 + ay ** 2 + (az + g) ** 2)) == 0
+    pitch = t.state_map[7]
+    assert pitch == sympy.atan2(ax * sympy.cos(yaw) + ay * sympy.sin(yaw), az + g)
+    assert [str(s) for s in t.compensator] == ["T"]
 
 
 def test_quadrotor_orders_and_extension_from_the_rank_test():
