@@ -20,7 +20,6 @@ from typing import Mapping, Sequence
 import numpy as np
 import sympy
 
-from .errors import DerivationTimeout
 from .jets import derivative_map, jet, split_jet, total_derivative
 from .model import Model, Output
 from .region import parameter_point, sample_region
@@ -106,18 +105,6 @@ class FlatTransform:
     @property
     def flag_symbols(self) -> tuple[sympy.Symbol, ...]:
         return tuple(s for c in self.channels for s in c.flag)
-
-    @property
-    def extended_flag_symbols(self) -> tuple[sympy.Symbol, ...]:
-        """Flag symbols including any beyond r_i that the jet maps use."""
-        used = set().union(*(e.free_symbols for e in self.jet_maps.values())) if self.jet_maps else set()
-        out = list(self.flag_symbols)
-        for c in self.channels:
-            k = c.order + 1
-            while jet(c.output.name, k) in used:
-                out.append(jet(c.output.name, k))
-                k += 1
-        return tuple(out)
 
     @property
     def input_jets(self) -> tuple[sympy.Symbol, ...]:

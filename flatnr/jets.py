@@ -57,12 +57,3 @@ def total_derivative(expr: sympy.Expr, dmap: Mapping[sympy.Symbol, sympy.Expr]) 
     return sympy.Add(*[sympy.diff(expr, s) * d for s, d in dmap.items() if s in free])
 
 
-def flat_jets_in(expr: sympy.Basic, bases: Iterable[str]) -> dict[str, int]:
-    """Highest derivative order of each flat output base name appearing in ``expr`` (-1 if absent)."""
-    names = set(bases)
-    out = {b: -1 for b in names}
-    for s in expr.free_symbols:
-        base, k = split_jet(s)
-        if base in names:
-            out[base] = max(out[base], k)
-    return out

@@ -10,7 +10,7 @@ reverse maps are singular, e.g. zero speed).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Iterable, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 import sympy
@@ -113,14 +113,3 @@ def sample_region(model: Model, n: int, rng: np.random.Generator,
 def parameter_point(model: Model) -> dict[sympy.Symbol, float]:
     """Nominal parameter values as floats."""
     return {p.symbol: p.value for p in model.parameters}
-
-
-def evaluate(exprs: Iterable[sympy.Expr], symbols: Sequence[sympy.Symbol],
-             point: Mapping[sympy.Symbol, np.ndarray]) -> np.ndarray:
-    """Evaluate expressions at a batch of points; returns shape (len(exprs), n)."""
-    exprs = list(exprs)
-    n = len(next(iter(point.values())))
-    fn = sympy.lambdify(list(symbols), exprs, modules="numpy")
-    with np.errstate(all="ignore"):
-        vals = fn(*[np.asarray(point[s], dtype=float) for s in symbols])
-    return np.array([np.broadcast_to(np.asarray(v, dtype=float), (n,)) for v in vals])

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import sympy
 
-from .solve import nice
 from .timeout import attempt
 
 

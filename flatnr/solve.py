@@ -88,10 +88,6 @@ class _Eq:
 
 # --- numeric helpers ---------------------------------------------------------------
 
-def _value(expr: sympy.Expr, point: Point) -> complex:
-    return complex(_values(expr, [point])[0])
-
-
 def _values(expr: sympy.Expr, points: Sequence[Point]) -> np.ndarray:
     """Values of ``expr`` at the points (NaN where undefined), evaluated through CasADi.
 

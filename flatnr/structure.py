@@ -16,12 +16,10 @@ the reason when the outputs are not flat.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 from typing import Sequence
 
 import casadi
 import numpy as np
-import sympy
 
 from .casadi_bridge import to_casadi
 from .model import Model, Output

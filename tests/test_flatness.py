@@ -60,6 +60,7 @@ def test_not_flat_models_say_why(name, fragment):
     assert fragment in t.reason
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, orders", [("overhead_crane", (4, 4)), ("pvtol", (4, 4))])
 def test_hard_flat_models(name, orders):
     t = _derive(name, timeout=300)
@@ -67,6 +68,7 @@ def test_hard_flat_models(name, orders):
     assert t.certificate.ok and t.certificate.symbolic
 
 
+@pytest.mark.slow
 def test_quadrotor_hand_forms():
     t = _derive("quadrotor", timeout=300)
     assert t.flat and t.closed_form and t.orders == (3, 3, 3, 1)
