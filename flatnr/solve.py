@@ -407,8 +407,11 @@ def _sum_of_squares(a: sympy.Expr, b: sympy.Expr) -> sympy.Expr:
     written = a ** 2 + b ** 2
     candidates = [written, nice(written)]
     total = sympy.expand(written)
-    if total.has(sympy.sin, sympy.cos):
-        total = attempt(2.0, sympy.trigsimp, total, default=total)
+    if total.has(sympy.cos):
+        # cos(a)**2 -> 1 - sin(a)**2 and expand: exact, and much cheaper than trigsimp
+        total = sympy.expand(total.replace(
+            lambda e: e.is_Pow and isinstance(e.base, sympy.cos) and e.exp.is_Integer and e.exp >= 2,
+            lambda e: (1 - sympy.sin(e.base.args[0]) ** 2) ** (e.exp // 2) * e.base ** (e.exp % 2)))
     candidates.append(sympy.factor_terms(total))
     return min(candidates, key=lambda e: (sympy.count_ops(e), len(str(e))))
 

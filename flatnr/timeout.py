@@ -37,6 +37,9 @@ def _handler(signum, frame):  # pragma: no cover - timing dependent
     now = time.monotonic()
     expired = [t for d, t in _deadlines if d <= now + 1e-4]
     if expired:
+        # fire again soon: an exception raised while Python runs a gc callback or a destructor is
+        # printed and dropped, and the expired block would otherwise run on without a limit
+        signal.setitimer(signal.ITIMER_REAL, 0.05)
         raise _Expired(expired[0])
     _arm()
 
