@@ -221,7 +221,7 @@ def solve_flag(problem: FlagProblem, max_rounds: int = 200) -> FlagSolution:
     """Solve the flag equations for the targets (states and inputs) in closed form."""
     work = _Work(problem)
     work.substitute()
-    moves = (_linear, _pair, _univariate, _monomials)
+    moves = (_linear, _monomials, _pair, _univariate)
     for _ in range(max_rounds):
         if work.done():
             break
@@ -463,8 +463,8 @@ def _monomials(work: _Work) -> bool:
         return {m for m in form if m != 1} if form else None
 
     for eqs, mons in _subsets([e for e in work.pool if not e.normalized], monos):
-        if len(eqs) < 2:
-            continue
+        if len(eqs) < 2 or all(len(monos(e)) == 1 for e in eqs):
+            continue  # single-product equations are already in the form the other moves take
         A = sympy.Matrix([[forms[id(e)].get(m, 0) for m in mons] for e in eqs])
         if not _nonsingular(A, work.pb.generic[:3]):
             continue
