@@ -19,7 +19,10 @@ import numpy as np
 import sympy
 
 from .casadi_bridge import to_casadi
-from .region import region_box
+from .region import region_box, sample_region
+
+
+SEEDS = 64  # region samples kept as starting points
 
 
 @dataclass(frozen=True)
@@ -38,6 +41,8 @@ class NumericReverse:
     jacobian: casadi.Function          # (z, flag, p) -> dPhi/dz
     seed: tuple[float, ...]
     n_targets: int
+    region: casadi.Function | None = None          # (x, u) -> 1 inside the operating region
+    seeds: tuple[tuple[float, ...], ...] = ()       # further starting points, from the region
 
     @classmethod
     def build(cls, model, channels, jets: Sequence[sympy.Symbol]) -> "NumericReverse":
@@ -55,14 +60,49 @@ class NumericReverse:
         jacobian = casadi.Function("flag_jacobian", [z, y, p], [casadi.jacobian(r, z)])
         box = region_box(model)
         seed = [0.5 * (box[s].lo + box[s].hi) for s in model.x + model.u] + [0.0] * len(jets)
+        xu = casadi.SX.sym("xu", model.n + model.m)
+        conds = [c.expr.subs(model.parameter_values) for c in model.region]
+        inside = to_casadi([sympy.And(*conds) if conds else sympy.true],
+                           {s: xu[i] for i, s in enumerate(model.x + model.u)})[0]
+        region = casadi.Function("inside", [xu], [inside])
+        rng = np.random.default_rng(3)
+        sample = sample_region(model, SEEDS, rng, jets=jets)
+        seeds = tuple(tuple(float(sample[s][k]) for s in unknowns) for k in range(SEEDS))
         return cls(unknowns, flags, tuple(model.p), tuple(q.value for q in model.parameters),
-                   residual, jacobian, tuple(seed), model.n + model.m)
+                   residual, jacobian, tuple(seed), model.n + model.m, region, seeds)
 
     def solve(self, flag: np.ndarray, guess: np.ndarray | None = None,
               params: Mapping[str, float] | None = None, iterations: int = 60) -> tuple[np.ndarray, np.ndarray]:
-        """(x and u, flag residual) for one flag vector."""
+        """(x and u, flag residual) for one flag vector.
+
+        Newton starts at ``guess`` (or the region's centre); when it converges outside the
+        operating region (another branch: a heading off by pi with a negative speed, ...) or not
+        at all, it restarts from points sampled in the region.
+        """
+        starts = ([guess] if guess is not None else []) + [self.seed] + self._nearest(flag, params)
+        best = None
+        for start in starts:
+            xu, r = self._newton(flag, np.array(start, dtype=float), params, iterations)
+            converged = np.linalg.norm(r, np.inf) < 1e-9 * max(1.0, float(np.max(np.abs(flag))))
+            inside = self.region is None or bool(float(self.region(xu)) > 0.5)
+            if converged and inside:
+                return xu, r
+            if best is None or np.linalg.norm(r) < np.linalg.norm(best[1]):
+                best = (xu, r)
+        return best
+
+    def _nearest(self, flag: np.ndarray, params, count: int = 6) -> list:
+        """The region samples whose flags are closest to ``flag``: Newton's likeliest good starts."""
+        if not self.seeds:
+            return []
         p = np.array(self._params(params))
-        z = np.array(self.seed if guess is None else guess, dtype=float)
+        zero = np.zeros(len(self.flags))
+        flags = np.array([np.array(self.residual(z, zero, p)).ravel() for z in self.seeds])
+        order = np.argsort(np.linalg.norm(flags - np.asarray(flag, dtype=float), axis=1))
+        return [self.seeds[i] for i in order[:count]]
+
+    def _newton(self, flag, z, params, iterations):
+        p = np.array(self._params(params))
         r = np.array(self.residual(z, flag, p)).ravel()
         scale = max(1.0, float(np.max(np.abs(flag))))
         for _ in range(iterations):
