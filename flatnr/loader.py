@@ -17,7 +17,8 @@ from typing import Any, Mapping
 import sympy
 
 from .errors import ExpressionError, ModelError, Problem
-from .expr import identifier_problem, parse_condition, parse_expression
+from .expr import parse_condition, parse_expression
+from .names import identifier_problem
 from .model import (
     LAWS,
     PREDICTOR_METHODS,
