@@ -1,0 +1,31 @@
+"""The generic-rank flatness test."""
+from __future__ import annotations
+
+from flatnr import build_model, load_model
+from flatnr.structure import analyse_structure
+
+
+def test_orders_of_the_bundled_flat_models():
+    expected = {"unicycle": (2, 2), "pvtol": (4, 4), "overhead_crane": (4, 4), "quadrotor": (3, 3, 3, 1)}
+    for name, orders in expected.items():
+        s = analyse_structure(load_model(f"models/{name}.toml"))
+        assert s.flat and s.orders == orders, name
+
+
+def test_single_input_deficit_is_reported_with_the_unrecovered_variables():
+    s = analyse_structure(load_model("models/cart_pole.toml"))
+    assert not s.flat and "theta, omega, F" in s.reason and "never closes" in s.reason
+    assert s.steps[-1].rank == s.steps[-1].rows  # the outputs are independent; states are missing
+
+
+def test_stiff_model_ranks_are_not_fooled_by_scale():
+    # tyre stiffness over mass makes high flag derivatives huge; equilibration keeps the rank honest
+    s = analyse_structure(load_model("models/dynamic_bicycle.toml"))
+    assert not s.flat and "differential relation" not in s.reason
+
+
+def test_output_of_relative_degree_n_is_flat():
+    m = build_model(name="chain", states={"a": "", "b": "", "c": ""}, inputs={"u": ""},
+                    dynamics={"a": "b", "b": "c", "c": "u - sin(a)"}, flat_outputs={"y": "a"})
+    s = analyse_structure(m)
+    assert s.flat and s.orders == (3,) and s.state_orders == (2,)
