@@ -39,7 +39,37 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("--format", choices=("text", "json"), default="text")
     check.add_argument("--timeout", type=_positive, default=60.0, help="time limit in seconds (default 60)")
     check.add_argument("--points", type=int, default=1000, help="random points of the numeric certificate")
+    proofs = sub.add_parser("proofs", help="regenerate (or check) the certificates in proofs/",
+                            description="Write a Markdown and a JSON certificate for every model in MODELS "
+                                        "(flatness certificate, per-channel NR stability conditions) and "
+                                        "orders.md (r = 1..8). With --check, write nothing and exit 1 if any "
+                                        "file differs from a fresh generation.")
+    proofs.add_argument("--models", default="models", help="folder of model files (default models)")
+    proofs.add_argument("--out", default="proofs", help="output folder (default proofs)")
+    proofs.add_argument("--check", action="store_true", help="exit 1 if any proof file is stale")
+    proofs.add_argument("--force", action="store_true", help="overwrite files flatnr did not generate")
     return parser
+
+
+def _proofs(args) -> int:
+    import glob
+    import os
+
+    from .proofs import stale_proofs, write_proofs
+
+    if not os.path.isdir(args.models):
+        raise FlatnrError(f"{args.models}: not a folder of model files")
+    models = sorted(glob.glob(os.path.join(args.models, "*.toml")))
+    if not models:
+        raise FlatnrError(f"{args.models}: no .toml model files in it")
+    if args.check:
+        stale = stale_proofs(models, args.out)
+        for path in stale:
+            print(f"stale: {path} (run `flatnr proofs` to regenerate)")
+        return 1 if stale else 0
+    for path in write_proofs(models, args.out, force=args.force):
+        print(f"wrote {path}")
+    return 0
 
 
 def _check(args) -> int:
@@ -66,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return {"check": _check}[args.command](args)
+        return {"check": _check, "proofs": _proofs}[args.command](args)
     except DerivationTimeout as exc:
         print(f"flatnr {args.command}: {exc}", file=sys.stderr)
         return 1
