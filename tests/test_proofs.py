@@ -19,6 +19,7 @@ def test_regeneration_is_byte_identical():
 
 def test_content(tmp_path):
     write_proofs(MODELS, str(tmp_path))
+    write_proofs(MODELS, str(tmp_path))  # its own files (JSON included) are recognised and rewritten
     data = json.loads((tmp_path / "unicycle.json").read_text())
     assert data["flat"] and [c["order"] for c in data["channels"]] == [2, 2]
     assert data["channels"][0]["beta_threshold_exact"] == "1" and data["channels"][0]["conditions_sympy"] == ["beta > 1"]
