@@ -173,26 +173,21 @@ def prove_zero(expr: sympy.Expr, seconds: float = 5.0) -> str:
 
 # --- residual expressions --------------------------------------------------------------------
 
-def residual_expressions(t, symbolic: bool = False) -> list[tuple[str, str, sympy.Expr]]:
-    """(family, name, expr) of the residuals (a) and (b) of a closed-form transform.
+def residual_expressions(t) -> list[tuple[str, str, sympy.Expr]]:
+    """(family, name, expr) of the residuals to prove for a closed-form transform.
 
-    With ``symbolic`` only the level-0 residuals h(phi(flag)) - y of (a) are
-    returned with (b): the higher levels of (a) follow from them by the chain
-    rule, because the input-derivative maps are defined as d^k/dt^k psi along
-    the flag (d/dt h(phi) = h_x(phi) d/dt phi = h_x(phi) f(phi, psi), and so on).
-    Proving them again would only repeat that argument at a much higher cost;
-    they are all checked numerically.
+    The level-0 residuals h(phi(flag)) - y of (a) and the dynamics residuals (b).
+    The higher levels of (a) follow from them by the chain rule, because the
+    input-derivative maps are defined as d^k/dt^k psi along the flag
+    (d/dt h(phi) = h_x(phi) d/dt phi = h_x(phi) f(phi, psi), and so on); they are
+    checked numerically (numeric_check).
     """
     model = t.model
     sub = dict(zip(model.x, t.state_map))
     sub.update(zip(model.u, t.input_map))
-    sub.update(t.jet_maps)
     out = []
     for c in t.channels:
-        for k, (sym, fwd) in enumerate(zip(c.flag, c.forward)):
-            if symbolic and k > 0:
-                break
-            out.append(("forward", _flag_name(sym), fwd.xreplace(sub) - sym))
+        out.append(("forward", _flag_name(c.flag[0]), c.forward[0].xreplace(sub) - c.flag[0]))
     from .flatness import flag_derivative
     D = flag_derivative(t.channels)
     for x, phi, f in zip(model.x, t.state_map, model.dynamics):
@@ -320,7 +315,7 @@ def certify_transform(t, points: int = 1000, seed: int = 0, seconds: float = 5.0
     reverse_error, forward_error, dynamics_error = numeric_check(t, points, seed)
     residuals = []
     if t.closed_form:
-        for family, name, expr in residual_expressions(t, symbolic=True):
+        for family, name, expr in residual_expressions(t):
             method = prove_zero(expr, seconds)
             residuals.append(Residual(f"{family}: {name}", method != "unproven", method))
         symbolic = all(r.proven for r in residuals)
