@@ -11,6 +11,7 @@ generation can reuse them.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
@@ -95,11 +96,15 @@ class NumericReverse:
         """The region samples whose flags are closest to ``flag``: Newton's likeliest good starts."""
         if not self.seeds:
             return []
-        p = np.array(self._params(params))
-        zero = np.zeros(len(self.flags))
-        flags = np.array([np.array(self.residual(z, zero, p)).ravel() for z in self.seeds])
+        flags = self._seed_flags(tuple(self._params(params)))
         order = np.argsort(np.linalg.norm(flags - np.asarray(flag, dtype=float), axis=1))
         return [self.seeds[i] for i in order[:count]]
+
+    @functools.lru_cache(maxsize=8)
+    def _seed_flags(self, params: tuple[float, ...]) -> np.ndarray:
+        """Flags of the seeds (residual against a zero flag), once per parameter vector, not per solve."""
+        zero = np.zeros(len(self.flags))
+        return np.array([np.array(self.residual(z, zero, np.array(params))).ravel() for z in self.seeds])
 
     def _newton(self, flag, z, params, iterations):
         p = np.array(self._params(params))
