@@ -260,6 +260,22 @@ def _nonsingular(matrix: sympy.Matrix, points: Sequence[Point]) -> bool:
     return True
 
 
+def _solve_linear(A: sympy.Matrix, b: sympy.Matrix) -> sympy.Matrix:
+    """``A^-1 b`` by the adjugate: ``adj(A) b / det(A)``.
+
+    Why not ``LUsolve``: LU without pivoting divides by ``A[0, 0]`` and then by
+    the Schur complements, which may vanish where ``A`` is regular -- the
+    quadrotor's body-rate system divides by ``sin(phi)``, zero at hover, and the
+    flat map then looked singular at hover.  With the adjugate the only
+    denominator is ``det(A)``, which vanishes exactly where the system is
+    singular.  The systems here have at most a few unknowns.
+    """
+    if A.shape == (1, 1):
+        return sympy.Matrix([b[0] / A[0, 0]])
+    det = nice(A.det(method="berkowitz"))
+    return (A.adjugate() * b) / det
+
+
 def _linear(work: _Work) -> bool:
     """Solve k equations affine in k unknowns with known coefficients."""
     def linear_unknowns(eq: _Eq):
@@ -275,7 +291,7 @@ def _linear(work: _Work) -> bool:
         if not _nonsingular(A, work.pb.generic[:3]):
             continue
         b = -sympy.Matrix([e.xreplace({u: 0 for u in unk}) for e in exprs])
-        sol = A.LUsolve(b) if len(unk) > 1 else sympy.Matrix([b[0] / A[0, 0]])
+        sol = _solve_linear(A, b)
         work.record("linear", {u: nice(v) for u, v in zip(unk, sol)}, eqs)
         return True
     return False
@@ -469,7 +485,7 @@ def _monomials(work: _Work) -> bool:
         if not _nonsingular(A, work.pb.generic[:3]):
             continue
         b = -sympy.Matrix([forms[id(e)].get(1, 0) for e in eqs])
-        sol = A.LUsolve(b)
+        sol = _solve_linear(A, b)
         work.pool = [e for e in work.pool if e not in eqs]
         for mono, val in zip(mons, sol):
             work.pool.append(_Eq(mono - nice(val), f"[{', '.join(e.origin for e in eqs)}]", normalized=True))

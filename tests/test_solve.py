@@ -39,3 +39,16 @@ def test_univariate_inverse_chooses_the_branch_of_the_region():
     t = derive_transform(m, numeric_points=300)
     assert t.closed_form and t.state_map[0] == sympy.asin(sympy.Symbol("y", real=True))
     assert t.certificate.ok
+
+
+
+def test_linear_solve_divides_only_by_the_determinant():
+    """A rotation is regular everywhere; LU would divide by its (0, 0) entry sin(phi), zero at phi = 0."""
+    from flatnr.solve import _solve_linear
+    phi, b1, b2 = sympy.symbols("phi b1 b2")
+    A = sympy.Matrix([[sympy.sin(phi), sympy.cos(phi)], [-sympy.cos(phi), sympy.sin(phi)]])
+    b = sympy.Matrix([b1, b2])
+    sol = _solve_linear(A, b)
+    assert sympy.simplify(A * sol - b) == sympy.zeros(2, 1)
+    at_zero = [e.subs({phi: 0, b1: sympy.Rational(3, 10), b2: sympy.Rational(-7, 10)}) for e in sol]
+    assert at_zero == [sympy.Rational(7, 10), sympy.Rational(3, 10)]
