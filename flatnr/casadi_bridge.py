@@ -28,7 +28,7 @@ import sympy
 from sympy.core.function import AppliedUndef
 
 __all__ = ["C_WARNING_PRAGMAS", "UnboundSymbolError", "casadi_function", "codegen_options",
-           "generate_c", "lambdify_casadi", "to_casadi"]
+           "generate_c", "jit_function", "lambdify_casadi", "to_casadi"]
 
 #: Builds the SX of a sympy node from the SX values of its operands.
 Builder = Callable[[sympy.Basic, list[ca.SX]], ca.SX]
@@ -480,3 +480,19 @@ def generate_c(function: ca.Function, directory: str | os.PathLike,
     source, header = Path(directory) / f"{stem}.c", Path(directory) / f"{stem}.h"
     source.write_text(C_WARNING_PRAGMAS + source.read_text())
     return source, header
+
+
+def jit_function(name: str, inputs: Sequence[ca.SX], outputs: Sequence[ca.SX], flags: str = "-O2") -> ca.Function:
+    """``casadi.Function(name, inputs, outputs)`` compiled to machine code by the system C compiler.
+
+    CasADi's ``jit`` with the ``shell`` compiler: the C source and the shared
+    library go to a temporary folder that is deleted once the library is
+    loaded (the loaded library stays usable).  A few seconds once; then the
+    same arithmetic as the generated C at native speed.
+    """
+    import tempfile
+    with tempfile.TemporaryDirectory(prefix="flatnr-jit-") as folder:
+        opts = {"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_name": name,
+                "jit_options": {"flags": [flags], "verbose": False, "cleanup": False,
+                                "directory": folder + os.sep}}
+        return ca.Function(name, list(inputs), list(outputs), opts)

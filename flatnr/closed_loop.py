@@ -33,8 +33,6 @@ predictor at ``t + T``, an MPC over its whole horizon).
 """
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -43,6 +41,7 @@ from typing import Protocol, runtime_checkable
 import casadi as ca
 import numpy as np
 
+from .casadi_bridge import jit_function
 from .laws import Law
 from .simulate import output_function, plant_rk4
 
@@ -118,14 +117,8 @@ class LawController:
         z_next, u, status = law.step(z, x, ref, self.params, self.alpha, self.horizon, self.dt,
                                      np.asarray(law.umin, float), np.asarray(law.umax, float))
         outs = [ca.vertcat(z_next, u, status)]
-        if compiled:   # C file and library in a temporary folder, deleted once the library is loaded
-            with tempfile.TemporaryDirectory(prefix="flatnr-jit-") as folder:
-                opts = {"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_name": "nr_update",
-                        "jit_options": {"flags": ["-O2"], "verbose": False, "cleanup": False,
-                                        "directory": folder + os.sep}}
-                step = ca.Function("nr_update", [z, x, ref], outs, opts)
-        else:
-            step = ca.Function("nr_update", [z, x, ref], outs)
+        step = jit_function("nr_update", [z, x, ref], outs) if compiled else \
+            ca.Function("nr_update", [z, x, ref], outs)
         # evaluated through CasADi's buffer interface: the arguments and the result are numpy
         # arrays bound once, which avoids the ~25 us per argument of converting numpy to DM
         self._step = step
