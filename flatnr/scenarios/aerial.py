@@ -3,47 +3,37 @@
 miniature blimp (Morales-Cuadrado et al. 2025)."""
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 
 from ..baselines import CascadedPID, FeedbackLinearisation
 from ..closed_loop import LawController, compute_us_max, compute_us_median, cpu_us_median, rmse, run
 from ..laws import law_from_model, linearised_law, with_icbf
 from ..nmpc import NMPCController
-from ..references import ramp_time
+from ..paths import Path, path, ramp_path_time
+from ..shaping import ShapedController, shaped_reference
 from ..simulate import simulate
-from .common import ScenarioResult, model, scenario, step_time_us
+from .common import ScenarioResult, compiled_timing, model, scenario, step_time_us, step_timing, transform
 
 RAMP = 2.0          # s: every path starts from hover with a smooth speed ramp
 Z0 = 1.0            # m: hover height
 
 
-def _path(kind: str, speed: float):
-    """(value, rate) of a path in (x, y, z, yaw) starting at (0, 0, Z0, 0) from rest."""
+def _path(kind: str, speed: float, names) -> Path:
+    """A path in (x, y, z, yaw) starting at (0, 0, Z0, 0) from rest, as a :class:`flatnr.paths.Path`."""
     R = 1.5
     w = speed / R
+    height = 0.5 if kind == "short lemniscate" else 2.0
 
-    def parts(t):
-        s, ds = ramp_time(np.asarray(t, float), RAMP)
+    def build(t):
+        s = ramp_path_time(t, RAMP)
         if kind == "horizontal circle":
-            p = np.stack([R * np.sin(w * s), R * (1 - np.cos(w * s)), 0 * s], 1)
-            v = np.stack([R * w * np.cos(w * s), R * w * np.sin(w * s), 0 * s], 1)
-        elif kind == "vertical circle":
-            p = np.stack([R * np.sin(w * s), 0 * s, R * (1 - np.cos(w * s))], 1)
-            v = np.stack([R * w * np.cos(w * s), 0 * s, R * w * np.sin(w * s)], 1)
-        else:                                   # vertical lemniscate of Gerono, short or tall
-            height = 0.5 if kind == "short lemniscate" else 2.0
-            p = np.stack([R * np.sin(w * s), 0 * s, height * np.sin(2 * w * s) / 2], 1)
-            v = np.stack([R * w * np.cos(w * s), 0 * s, height * w * np.cos(2 * w * s)], 1)
-        return p, v * ds[:, None]
-
-    def value(t):
-        p, _ = parts(t)
-        return np.hstack([p + np.array([0, 0, Z0]), np.zeros((len(p), 1))])
-
-    def rate(t):
-        _, v = parts(t)
-        return np.hstack([v, np.zeros((len(v), 1))])
-    return value, rate
+            return [R * ca.sin(w * s), R * (1 - ca.cos(w * s)), Z0, 0.0]
+        if kind == "vertical circle":
+            return [R * ca.sin(w * s), 0.0, Z0 + R * (1 - ca.cos(w * s)), 0.0]
+        # vertical lemniscate of Gerono, short or tall
+        return [R * ca.sin(w * s), 0.0, Z0 + height * ca.sin(2 * w * s) / 2, 0.0]
+    return path(names, build, f"{kind} at {speed:g} m/s")
 
 
 def _hover(m):
@@ -65,29 +55,34 @@ def quadrotor_icbf(quick: bool) -> ScenarioResult:
     duration = 12.0 if quick else 20.0
     dt = m.controller.dt
     rows = []
-    for path in paths:
-        value, rate = _path(path, 1.0)
+    for kind in paths:
+        ref = _path(kind, 1.0, [o.name for o in m.outputs])
+        value, rate = ref.value, ref.rate
         for label, law in laws.items():
             sim = simulate(law, x0, u0, value, duration, rate)
             T = law.defaults["T"]
             lo, hi = np.array(law.umin), np.array(law.umax)
             inside = bool(np.all((sim.u >= lo - 1e-9) & (sim.u <= hi + 1e-9)))
-            rows.append({"path": path, "controller": label, "rmse": rmse_of(sim.error),
+            rows.append({"path": kind, "controller": label, "rmse": rmse_of(sim.error),
                          "peak_error": float(np.linalg.norm(sim.error, axis=1)[sim.t > RAMP].max()),
                          "inputs_within_bounds": inside,
                          "compute_us_median": step_time_us(m, None, sim.x[:-1:10], value(sim.t[:-1:10] + T), law=law)})
+        rows.append(_shaped_icbf_row(m, laws["NR, RK4 predictor + I-CBF"], ref, kind, x0, u0, duration))
         pid = run(m, CascadedPID(m), x0, u0, value, rate, duration, dt)
-        rows.append({"path": path, "controller": "cascaded PID", "rmse": rmse(pid),
+        rows.append({"path": kind, "controller": "cascaded PID", "rmse": rmse(pid),
                      "peak_error": float(np.linalg.norm(pid.error, axis=1)[pid.t > RAMP].max()),
                      "inputs_within_bounds": bool(np.all((pid.u >= np.array(laws["NR, RK4 predictor + I-CBF"].umin) - 1e-9)
                                                           & (pid.u <= np.array(laws["NR, RK4 predictor + I-CBF"].umax) + 1e-9))),
                      "compute_us_median": compute_us_median(pid)})
-    nr = [r for r in rows if r["controller"].startswith("NR, RK4")]
+    nr = [r for r in rows if r["controller"] == "NR, RK4 predictor + I-CBF"]
+    shaped = [r for r in rows if r["controller"] == SHAPED_ICBF]
     pids = [r for r in rows if r["controller"] == "cascaded PID"]
     claims = [("the I-CBF keeps every NR input inside its bounds",
                all(r["inputs_within_bounds"] for r in rows if r["controller"].startswith("NR"))),
               ("NR with the RK4 predictor stays within a factor 2 of the cascaded PID's RMSE on every path",
-               all(a["rmse"] <= 2.0 * b["rmse"] for a, b in zip(nr, pids)))]
+               all(a["rmse"] <= 2.0 * b["rmse"] for a, b in zip(nr, pids))),
+              ("NR with the flat-shaped target and one Newton step per sample beats the cascaded PID on every path",
+               all(a["rmse"] < b["rmse"] for a, b in zip(shaped, pids)))]
     better = [a["path"] for a, b in zip(nr, pids) if a["rmse"] < b["rmse"]]
     worse = [a["path"] for a, b in zip(nr, pids) if a["rmse"] >= b["rmse"]]
     notes = [f"quadrotor (thrust + body rates), paths at 1 m/s from hover with a {RAMP:g} s speed ramp, radius 1.5 m; "
@@ -97,9 +92,30 @@ def quadrotor_icbf(quick: bool) -> ScenarioResult:
              "cascaded PID: position -> velocity -> attitude -> body rates, gains near PX4's defaults "
              "(flatnr.baselines.CascadedPID); NR compute time from the generated controller",
              f"NR (RK4) has the lower RMSE on: {', '.join(better) or 'none'}; the PID on: {', '.join(worse) or 'none'} "
-             "(the tall lemniscate's vertical accelerations exceed what T = 0.8 s, alpha = 4 anticipates)"]
+             "(NR on r(t + T) settles off the path: a lag of about |r'|/alpha plus the held-input prediction "
+             "error nu1 of DESIGN 1.2, which alpha cannot reduce)",
+             f"{SHAPED_ICBF}: the same law and horizon with alpha = 1/dt (its Euler step is one Newton iteration "
+             "per sample) and the target g(x*(t), u*(t + dt/2)) from the flat map along the path "
+             "(flatnr.shaping); compute time: generated controller plus the compiled shaping function"]
     return ScenarioResult("quadrotor-icbf", "quadrotor: I-CBF NR predictors versus cascaded PID", tuple(rows),
                           tuple(notes), tuple(claims))
+
+
+SHAPED_ICBF = "NR, RK4 predictor, flat-shaped target, Newton step + I-CBF"
+
+
+def _shaped_icbf_row(m, law, ref, kind, x0, u0, duration) -> dict:
+    dt, T = law.defaults["dt"], law.defaults["T"]
+    shaped = shaped_reference(transform(m.name), ref, T, lead=dt / 2)
+    loop = run(m, ShapedController(LawController(law, alpha=1.0 / dt, dt=dt), shaped), x0, u0, ref.value, ref.rate,
+               duration, dt)
+    lo, hi = np.array(law.umin), np.array(law.umax)
+    ahead = loop.t[:-1:10] + T
+    step = step_timing(m, None, loop.x[:-1:10], shaped.value(ahead), law=law, alpha=1.0 / dt)
+    return {"path": kind, "controller": SHAPED_ICBF, "rmse": rmse(loop),
+            "peak_error": float(np.linalg.norm(loop.error, axis=1)[loop.t > RAMP].max()),
+            "inputs_within_bounds": bool(np.all((loop.u >= lo - 1e-9) & (loop.u <= hi + 1e-9))),
+            "compute_us_median": step["median_us"] + compiled_timing(shaped.function, ahead)["median_us"]}
 
 
 def rmse_of(err) -> float:
@@ -113,72 +129,102 @@ def _blimp_start(m):
     return x0, np.array([0.0, 0.0, 0.005, 0.0])      # hover: Fz balances the net weight
 
 
-def _blimp_path(speed=0.3):
+def _blimp_path(names, speed=0.3) -> Path:
     R = 1.0
     w = speed / R
 
-    def value(t):
-        s, _ = ramp_time(np.asarray(t, float), 3.0)
-        return np.stack([R * np.sin(w * s), R * (1 - np.cos(w * s)), Z0 + 0 * s, 0 * s], 1)
+    def build(t):
+        s = ramp_path_time(t, 3.0)
+        return [R * ca.sin(w * s), R * (1 - ca.cos(w * s)), Z0, 0.0]
+    return path(names, build, f"horizontal circle of {R:g} m at {speed:g} m/s")
 
-    def rate(t):
-        s, ds = ramp_time(np.asarray(t, float), 3.0)
-        return np.stack([R * w * np.cos(w * s) * ds, R * w * np.sin(w * s) * ds, 0 * s, 0 * s], 1)
-    return value, rate
+
+def _system(name: str):
+    """Model, start (state, input) and path of one nmpc-comparison system."""
+    m = model(name)
+    names = [o.name for o in m.outputs]
+    if name == "quadrotor":
+        x0, u0 = _hover(m)
+        return m, x0, u0, _path("horizontal circle", 1.0, names)
+    x0, u0 = _blimp_start(m)
+    return m, x0, u0, _blimp_path(names)
+
+
+def _nr_rows(system: str, T: float, alpha_raw: float, dt: float, duration: float) -> tuple[dict, dict]:
+    """The NR row (flat-shaped target, one Newton step per sample) and the NMPC row of one configuration."""
+    m, x0, u0, ref = _system(system)
+    value, rate = ref.value, ref.rate
+    alpha = 1.0 / dt        # alpha dt = 1: the Euler step of the NR flow is one Newton iteration
+    law = law_from_model(m, "predictor", icbf=False)
+    shaped = shaped_reference(transform(system), ref, T, lead=dt / 2)
+    nr = run(m, ShapedController(LawController(law, alpha=alpha, horizon=T, dt=dt), shaped),
+             x0, u0, value, rate, duration, dt)
+    raw = run(m, LawController(law_from_model(m, "predictor_ff", icbf=False), alpha=alpha_raw, horizon=T, dt=dt),
+              x0, u0, value, rate, duration, dt)
+    ahead = nr.t[:-1:5] + T
+    step = step_timing(m, None, nr.x[:-1:5], shaped.value(ahead), law=law, alpha=alpha, horizon=T, dt=dt)
+    shaping = compiled_timing(shaped.function, ahead)
+    mpc = run(m, NMPCController(m, T, dt), x0, u0, value, rate, duration, dt)
+    r_nr = {"system": system, "controller": "nr", "T": T, "alpha": alpha, "dt": dt, "rmse": rmse(nr),
+            "peak_error": float(np.linalg.norm(nr.error, axis=1).max()),
+            "compute_us_median": step["median_us"] + shaping["median_us"],
+            "compute_us_max": step["max_us"] + shaping["max_us"],
+            "cpu_us_median": step["cpu_median_us"] + shaping["cpu_median_us"],
+            "step_us_median": step["median_us"], "shaping_us_median": shaping["median_us"],
+            "rmse_unshaped": rmse(raw), "alpha_unshaped": alpha_raw}
+    r_mpc = {"system": system, "controller": "nmpc", "T": T, "alpha": None, "dt": dt, "rmse": rmse(mpc),
+             "peak_error": float(np.linalg.norm(mpc.error, axis=1).max()),
+             "compute_us_median": compute_us_median(mpc), "compute_us_max": compute_us_max(mpc),
+             "cpu_us_median": cpu_us_median(mpc)}
+    r_nr["nmpc_time_over_nr"] = r_mpc["compute_us_median"] / r_nr["compute_us_median"]
+    r_nr["rmse_over_nmpc"] = r_nr["rmse"] / r_mpc["rmse"]
+    r_nr["unshaped_rmse_over_nmpc"] = r_nr["rmse_unshaped"] / r_mpc["rmse"]
+    return r_nr, r_mpc
 
 
 @scenario("nmpc-comparison", "NR versus nonlinear MPC (IPOPT) and feedback linearisation on a quadrotor and a blimp")
 def nmpc_comparison(quick: bool) -> ScenarioResult:
-    """Same model, horizon and sample time for NR and NMPC.  NR is the feedforward predictor law;
-    its update time is the generated controller's, NMPC's the warm-started IPOPT solve."""
+    """Same model, horizon and sample time for NR and NMPC.  NR is the predictor law with the
+    flat-shaped target (:mod:`flatnr.shaping`) and one Newton step per sample; its update time is the
+    generated controller's plus the compiled shaping function's, NMPC's the warm-started IPOPT solve.
+    The feedforward predictor law on the raw reference (the unshaped design) is measured alongside."""
     duration = {"quadrotor": 12.0 if quick else 20.0, "blimp": 25.0 if quick else 40.0}
     configs = [("quadrotor", 0.1, 30.0, 0.01), ("blimp", 0.2, 10.0, 0.05)]
     if not quick:       # the shorter horizon where NMPC loses the path and NR does not
         configs = [("quadrotor", 0.05, 40.0, 0.01)] + configs[:1] + [("blimp", 0.15, 10.0, 0.05)] + configs[1:]
     rows = []
-    for system, T, alpha, dt in configs:
-        m = model(system)
-        if system == "quadrotor":
-            x0, u0 = _hover(m)
-            value, rate = _path("horizontal circle", 1.0)
-        else:
-            x0, u0 = _blimp_start(m)
-            value, rate = _blimp_path()
-        law = law_from_model(m, "predictor_ff", icbf=False)
-        nr = run(m, LawController(law, alpha=alpha, horizon=T, dt=dt), x0, u0, value, rate, duration[system], dt)
-        us = step_time_us(m, None, nr.x[:-1:5], np.hstack([value(nr.t[:-1:5] + T), rate(nr.t[:-1:5] + T)]),
-                          law=law, alpha=alpha, horizon=T, dt=dt)
-        mpc = run(m, NMPCController(m, T, dt), x0, u0, value, rate, duration[system], dt)
-        r_nr = {"system": system, "controller": "nr", "T": T, "alpha": alpha, "dt": dt, "rmse": rmse(nr),
-                "peak_error": float(np.linalg.norm(nr.error, axis=1).max()), "compute_us_median": us,
-                "compute_us_max": None, "cpu_us_median": None}
-        r_mpc = {"system": system, "controller": "nmpc", "T": T, "alpha": None, "dt": dt, "rmse": rmse(mpc),
-                 "peak_error": float(np.linalg.norm(mpc.error, axis=1).max()),
-                 "compute_us_median": compute_us_median(mpc), "compute_us_max": compute_us_max(mpc),
-                 "cpu_us_median": cpu_us_median(mpc)}
-        r_nr["nmpc_time_over_nr"] = r_mpc["compute_us_median"] / us
-        r_nr["rmse_over_nmpc"] = r_nr["rmse"] / r_mpc["rmse"]
-        rows += [r_nr, r_mpc]
-    m = model("blimp")
-    x0, u0 = _blimp_start(m)
-    value, rate = _blimp_path()
-    fbl = run(m, FeedbackLinearisation(m), x0, u0, value, rate, duration["blimp"], 0.05)
+    for system, T, alpha_raw, dt in configs:
+        rows += _nr_rows(system, T, alpha_raw, dt, duration[system])
+    m, x0, u0, ref = _system("blimp")
+    fbl = run(m, FeedbackLinearisation(m), x0, u0, ref.value, ref.rate, duration["blimp"], 0.05)
     rows.append({"system": "blimp", "controller": "fbl", "T": None, "alpha": None, "dt": 0.05, "rmse": rmse(fbl),
                  "peak_error": float(np.linalg.norm(fbl.error, axis=1).max()),
                  "compute_us_median": compute_us_median(fbl), "compute_us_max": compute_us_max(fbl),
                  "cpu_us_median": cpu_us_median(fbl)})
     nr_rows = [r for r in rows if r["controller"] == "nr"]
-    claims = [("NR's median update is at least 100 times faster than NMPC's on both systems",
-               all(r["nmpc_time_over_nr"] >= 100 for r in nr_rows))]
-    bar = "; ".join(f"{r['system']} T = {r['T']:g} s: {r['rmse_over_nmpc']:.3g}x "
-                    f"({'met' if r['rmse_over_nmpc'] <= 1.5 else 'NOT met'})" for r in nr_rows)
-    notes = [f"bar 'NR RMSE at most 1.5x NMPC's' per configuration: {bar}",
+    claims = [("NR's median update (controller step plus shaping) is at least 100 times faster than NMPC's "
+               "on both systems", all(r["nmpc_time_over_nr"] >= 100 for r in nr_rows)),
+              ("NR's RMSE is at most 1.5 times NMPC's in every configuration",
+               all(r["rmse_over_nmpc"] <= 1.5 for r in nr_rows)),
+              ("the flat-shaped target lowers NR's RMSE against the unshaped feedforward law in every configuration",
+               all(r["rmse"] < r["rmse_unshaped"] for r in nr_rows))]
+    bar = "; ".join(f"{r['system']} T = {r['T']:g} s: {r['rmse_over_nmpc']:.3g}x shaped, "
+                    f"{r['unshaped_rmse_over_nmpc']:.3g}x unshaped" for r in nr_rows)
+    notes = [f"NR RMSE over NMPC RMSE per configuration: {bar}",
+             "NR: the predictor law (RK4 over T, 8 steps) with alpha = 1/dt, so that its Euler step "
+             "u_k+1 = u_k + dt u' is one Newton iteration per sample on g(x_k, u) = target, and the flat-shaped "
+             "target g(x*(t), u*(t + dt/2)) in place of r(t + T) (flatnr.shaping: x*, u* from the flat map along "
+             "the path: the desired trajectory is then a fixed point of the sampled loop up to the hold's error, "
+             "which the dt/2 lead makes third order in dt per step by holding the interval's midpoint input). Unshaped: the feedforward predictor law on r(t + T) at alpha_unshaped, "
+             "whose error is the held-input prediction error nu1 (about |u*'| T^3 / 6m) plus its Euler lag",
              "NMPC: multiple shooting with RK4 of the same model over the same horizon and sample time, IPOPT, "
              "warm-started from the shifted previous solution (flatnr.nmpc); cost: output tracking over the horizon "
-             "plus an input-rate penalty. At the longer horizon NMPC tracks more closely than NR; at the shorter one "
-             "it loses the path while NR keeps tracking",
-             "NR: feedforward predictor law, update time of the generated controller (C through ctypes, replaying "
-             "the loop's states and references); NMPC and FBL: the Python update, reference evaluation excluded",
+             "plus an input-rate penalty, on the reference's values only (no flat feedforward, no terminal cost). "
+             "At the shorter horizons NMPC loses the path",
+             "compute: NR's step is the generated controller (C through ctypes) replaying the loop's states and "
+             "targets, plus the shaping function compiled by the system C compiler (trajectory generation, which "
+             "could be tabulated offline: counted anyway); NMPC and FBL: the Python update, reference evaluation "
+             "excluded",
              "blimp: models/blimp.toml (GT-MAB-like 4-DOF model, see its description for the source)"]
     return ScenarioResult("nmpc-comparison", "NR versus NMPC and feedback linearisation", tuple(rows), tuple(notes),
                           tuple(claims))

@@ -126,22 +126,59 @@ def _bundled_law(model_name: str, law_kind: str | None, icbf: bool):
     return mdl, law_from_model(mdl, law_kind, transform=transform(model_name) if flat else None, icbf=icbf)
 
 
-def step_time_us(model_name, law_kind, xs: np.ndarray, refs: np.ndarray, icbf: bool = False,
-                 alpha=None, horizon=None, dt=None, law=None) -> float:
-    """Median update time [us] of the generated controller (C through ctypes) replaying the
-    closed loop's measured states and references.  ``model_name`` is a bundled model's name, or
-    a Model together with ``law``."""
+def step_timing(model_name, law_kind, xs: np.ndarray, refs: np.ndarray, icbf: bool = False,
+                alpha=None, horizon=None, dt=None, law=None) -> dict:
+    """Update times of the generated controller (C through ctypes) replaying the closed loop's
+    measured states and references: ``{"median_us", "max_us", "cpu_median_us"}`` (wall time by
+    ``perf_counter``, CPU time by ``process_time``, per call).  ``model_name`` is a bundled model's
+    name, or a Model together with ``law``."""
     if law is None:
         mdl, law = _bundled_law(model_name, law_kind, icbf)
     else:
         mdl = model_name
     ctrl = _module(mdl, law).Controller(alpha=alpha, horizon=horizon, dt=dt)
-    times = np.empty(len(xs))
+    wall, cpu = np.empty(len(xs)), np.empty(len(xs))
     for k, (x, r) in enumerate(zip(xs, refs)):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         ctrl.step_status(x, r)
-        times[k] = time.perf_counter() - t0
-    return float(1e6 * np.median(times))
+        wall[k], cpu[k] = time.perf_counter() - t0, time.process_time() - c0
+    return _summary(wall, cpu)
+
+
+def _summary(wall: np.ndarray, cpu: np.ndarray) -> dict:
+    return {"median_us": float(1e6 * np.median(wall)), "max_us": float(1e6 * np.max(wall)),
+            "cpu_median_us": float(1e6 * np.median(cpu))}
+
+
+def step_time_us(model_name, law_kind, xs: np.ndarray, refs: np.ndarray, icbf: bool = False,
+                 alpha=None, horizon=None, dt=None, law=None) -> float:
+    """Median update time [us] of :func:`step_timing`."""
+    return step_timing(model_name, law_kind, xs, refs, icbf, alpha, horizon, dt, law)["median_us"]
+
+
+def compiled_timing(function, args: np.ndarray) -> dict:
+    """Per-call times of ``function`` (one input) compiled by the system C compiler
+    (:func:`flatnr.casadi_bridge.jit_function`), called through CasADi's buffer interface once per
+    row of ``args`` (a 1-D array for a scalar input), summarised as in :func:`step_timing`."""
+    if function.n_in() != 1:
+        raise ValueError(f"compiled_timing times functions of one input, {function.name()} has {function.n_in()}")
+    from ..casadi_bridge import jit_function
+    ins = function.sx_in()
+    compiled = jit_function(f"timed_{function.name()}", ins, function.call(ins))
+    rows = np.ascontiguousarray(np.atleast_2d(np.asarray(args, float).T).T)
+    arg = np.zeros(rows.shape[1])
+    outs = [np.zeros(compiled.size1_out(i) * compiled.size2_out(i)) for i in range(compiled.n_out())]
+    buf, evaluate = compiled.buffer()
+    buf.set_arg(0, memoryview(arg))
+    for i, o in enumerate(outs):
+        buf.set_res(i, memoryview(o))
+    wall, cpu = np.empty(len(rows)), np.empty(len(rows))
+    for k, row in enumerate(rows):
+        c0, t0 = time.process_time(), time.perf_counter()
+        arg[:] = row
+        evaluate()
+        wall[k], cpu[k] = time.perf_counter() - t0, time.process_time() - c0
+    return _summary(wall, cpu)
 
 
 def reference_ahead(ref_fn, rate_fn, t, horizon, feedforward: bool) -> np.ndarray:
