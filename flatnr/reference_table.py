@@ -65,6 +65,10 @@ class Tabulated(Reference):
         d = np.asarray(self._spline(np.clip(t, self.times[0], self.times[-1]), 1), float).reshape(t.size, self.m)
         return np.where(inside[:, None], d, 0.0)
 
+    def as_path(self):
+        raise FlatnrError(f"the table reference {self.source} is a spline, not an expression of time: reference "
+                          "shaping needs an analytic reference (circle, lemniscate, lane_change, step)")
+
     def describe(self) -> str:
         return (f"table {self.source} ({len(self.times)} rows, t = {self.times[0]:g} .. {self.times[-1]:g} s), "
                 "cubic spline")

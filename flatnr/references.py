@@ -83,6 +83,27 @@ def _tuple(v) -> tuple[float, ...]:
     return tuple(float(a) for a in np.atleast_1d(np.asarray(v, dtype=float)).ravel())
 
 
+class _Numpy:
+    """The operations a reference pattern uses, on numpy arrays (see :meth:`Reference._pattern`)."""
+    sin, cos, exp, fmax = staticmethod(np.sin), staticmethod(np.cos), staticmethod(np.exp), staticmethod(np.maximum)
+
+
+class _Casadi:
+    """The same operations on CasADi expressions (for :meth:`Reference.as_path`)."""
+    sin, cos, exp, fmax = staticmethod(ca.sin), staticmethod(ca.cos), staticmethod(ca.exp), staticmethod(ca.fmax)
+
+
+def _smooth(tau, lib):
+    """The C-infinity step ``s(tau)`` with ``lib``'s operations (the clamp as in :func:`smoothstep`)."""
+    ea, eb = lib.exp(-1.0 / lib.fmax(tau, 1e-3)), lib.exp(-1.0 / lib.fmax(1.0 - tau, 1e-3))
+    return ea / (ea + eb)
+
+
+def _columns(entries, n: int) -> np.ndarray:
+    return np.column_stack([np.broadcast_to(np.asarray(e, dtype=float), (n,)) for e in entries]) if entries \
+        else np.zeros((n, 0))
+
+
 def smoothstep(tau) -> tuple[np.ndarray, np.ndarray]:
     """The C-infinity step ``s(tau)`` (0 for ``tau <= 0``, 1 for ``tau >= 1``) and ``ds/dtau``."""
     tau = np.asarray(tau, dtype=float)
@@ -180,9 +201,28 @@ class Reference:
         s, ds = ramp_time(_times(t), self.ramp)
         return self._rate(s) * ds[:, None]
 
-    # the pattern as a function of the path time s (s = t without a ramp)
+    def as_path(self):
+        """The reference as a :class:`flatnr.paths.Path` (CasADi, exact derivatives of every order), built once.
+
+        Its value is :meth:`value` (the same pattern, written once in
+        :meth:`_pattern`) and its rate agrees with :meth:`rate`
+        (``tests/test_references.py`` checks both); reference shaping needs the
+        higher derivatives.
+        """
+        cached = self.__dict__.get("_as_path")
+        if cached is None:
+            from .paths import path, ramp_path_time
+            cached = path(self.names, lambda t: self._pattern(ramp_path_time(t, self.ramp), _Casadi), self.describe())
+            self.__dict__["_as_path"] = cached       # a cache, not a field: equality and hashing ignore it
+        return cached
+
+    # the pattern as a function of the path time s (s = t without a ramp), one entry per output, with
+    # lib's operations: numpy arrays for value(), CasADi expressions for as_path()
+    def _pattern(self, s, lib) -> list:
+        return list(self.base)
+
     def _value(self, s: np.ndarray) -> np.ndarray:
-        return np.tile(np.asarray(self.base), (s.size, 1))
+        return _columns(self._pattern(s, _Numpy), s.size)
 
     def _rate(self, s: np.ndarray) -> np.ndarray:
         return np.zeros((s.size, self.m))
@@ -225,11 +265,11 @@ class Circle(Reference):
         if self.m < 2 or len(self.center) != 2:
             raise ValueError("a circle needs two outputs and a 2-vector centre")
 
-    def _value(self, t: np.ndarray) -> np.ndarray:
-        out = super()._value(t)
-        a = self.phase + self.omega * t
-        out[:, 0] = self.center[0] + self.radius * np.cos(a)
-        out[:, 1] = self.center[1] + self.radius * np.sin(a)
+    def _pattern(self, s, lib) -> list:
+        out = super()._pattern(s, lib)
+        a = self.phase + self.omega * s
+        out[0] = self.center[0] + self.radius * lib.cos(a)
+        out[1] = self.center[1] + self.radius * lib.sin(a)
         return out
 
     def _rate(self, t: np.ndarray) -> np.ndarray:
@@ -266,11 +306,13 @@ class Lemniscate(Reference):
         if self.m < 2 or len(self.origin) != 2:
             raise ValueError("a lemniscate needs two outputs and a 2-vector origin")
 
-    def _value(self, t: np.ndarray) -> np.ndarray:
-        out = super()._value(t)
-        w = self.omega * t
-        local = np.stack([self.size * np.sin(w), self.size / 2 * np.sin(2 * w)])
-        out[:, :2] = (np.asarray(self.origin)[:, None] + _rot(self.angle) @ local).T
+    def _pattern(self, s, lib) -> list:
+        out = super()._pattern(s, lib)
+        w = self.omega * s
+        a, b = self.size * lib.sin(w), self.size / 2 * lib.sin(2 * w)
+        c, sn = math.cos(self.angle), math.sin(self.angle)
+        out[0] = self.origin[0] + c * a - sn * b
+        out[1] = self.origin[1] + sn * a + c * b
         return out
 
     def _rate(self, t: np.ndarray) -> np.ndarray:
@@ -304,9 +346,9 @@ class Sinusoid(Reference):
         if not math.isfinite(self.amplitude):
             raise ValueError(f"amplitude must be finite, not {self.amplitude!r}")
 
-    def _value(self, t: np.ndarray) -> np.ndarray:
-        out = super()._value(t)
-        out[:, 0] += self.amplitude * np.sin(self.omega * t)
+    def _pattern(self, s, lib) -> list:
+        out = super()._pattern(s, lib)
+        out[0] = out[0] + self.amplitude * lib.sin(self.omega * s)
         return out
 
     def _rate(self, t: np.ndarray) -> np.ndarray:
@@ -349,14 +391,15 @@ class LaneChange(Reference):
         c, s = math.cos(self.heading), math.sin(self.heading)
         return np.array([c, s]), np.array([-s, c])
 
-    def _value(self, t: np.ndarray) -> np.ndarray:
-        out = super()._value(t)
-        s, _ = smoothstep((t - self.start) / self.length)
+    def _pattern(self, s, lib) -> list:
+        out = super()._pattern(s, lib)
+        lateral = self.shift * _smooth((s - self.start) / self.length, lib)
         if self.m == 1:
-            out[:, 0] += self.shift * s
+            out[0] = out[0] + lateral
             return out
         d, n = self._frame()
-        out[:, :2] += np.outer(self.speed * t, d) + np.outer(self.shift * s, n)
+        for i in (0, 1):
+            out[i] = out[i] + self.speed * s * d[i] + lateral * n[i]
         return out
 
     def _rate(self, t: np.ndarray) -> np.ndarray:
@@ -412,10 +455,9 @@ class Step(Reference):
     def onset(self) -> float:
         return self.time
 
-    def value(self, t) -> np.ndarray:
-        t = _times(t)
-        s, _ = smoothstep((t - self.time) / self.width)
-        return super().value(t) + np.outer(t, self.velocity) + np.outer(s, self.size)
+    def _pattern(self, s, lib) -> list:       # no ramp: s = t
+        jump = _smooth((s - self.time) / self.width, lib)
+        return [b + v * s + h * jump for b, v, h in zip(self.base, self.velocity, self.size)]
 
     def rate(self, t) -> np.ndarray:
         t = _times(t)

@@ -213,7 +213,7 @@ def simulate(law: Law, x0, u0, reference: Callable[[np.ndarray], np.ndarray], du
              reference_rate: Callable[[np.ndarray], np.ndarray] | None = None, *,
              alpha=None, horizon=None, dt=None, params=None, plant_params=None,
              integrator: str = "auto", noise_std=None, noise_seed: int = 0, input_delay: int = 0,
-             actuator_limits=None, plant=None) -> Simulation:
+             actuator_limits=None, plant=None, target=None) -> Simulation:
     """Simulate ``duration`` seconds of the closed loop from ``x0`` with the controller holding ``u0``.
 
     ``reference(t)`` maps an array of times to an array (len(t), m) of the
@@ -226,6 +226,10 @@ def simulate(law: Law, x0, u0, reference: Callable[[np.ndarray], np.ndarray], du
     input the plant receives.  ``plant`` (a model with the same states and
     inputs) replaces the law's own model as the simulated plant, e.g. a law
     designed on a linearisation driving the nonlinear plant.
+    ``target`` (an object with ``value``/``rate`` like
+    :class:`flatnr.shaping.ShapedReference`) replaces ``reference`` as what the
+    controller receives (``target.value(t_k + T)``); ``reference`` still
+    defines the recorded error.
     ``integrator``: ``"cvodes"`` (rtol 1e-10, atol 1e-12), ``"rk4"`` (local
     error control by step doubling, see :func:`_run_checked`) or ``"auto"``
     (rk4, falling back to cvodes when that does not succeed).
@@ -247,11 +251,12 @@ def simulate(law: Law, x0, u0, reference: Callable[[np.ndarray], np.ndarray], du
     if steps < 1:
         raise ValueError(f"duration {duration} is shorter than one controller step dt = {dt}")
     t = np.arange(steps + 1) * dt
-    r_ahead = np.atleast_2d(np.asarray(reference(t[:-1] + T), float).reshape(steps, -1))
+    given, given_rate = (reference, reference_rate) if target is None else (target.value, target.rate)
+    r_ahead = np.atleast_2d(np.asarray(given(t[:-1] + T), float).reshape(steps, -1))
     if law.kind == "predictor_ff":
-        if reference_rate is None:
+        if given_rate is None:
             raise ValueError("the feedforward law needs reference_rate")
-        rd = np.asarray(reference_rate(t[:-1] + T), float).reshape(steps, -1)
+        rd = np.asarray(given_rate(t[:-1] + T), float).reshape(steps, -1)
         r_ahead = np.hstack([r_ahead, rd])
     if input_delay not in (0, 1):
         raise ValueError(f"input_delay must be 0 or 1 step, not {input_delay!r}")

@@ -146,6 +146,7 @@ class Verification:
     verdict: str
     reason: str
     elapsed: float = 0.0      # wall time of verify() [s]; not part of to_dict (not reproducible)
+    shaped: bool = False      # the controller tracked the flat-shaped target (flatnr.shaping), lead dt/2
 
     @property
     def exit_code(self) -> int:
@@ -165,6 +166,7 @@ class Verification:
                           "names": list(self.reference.names), "parameters": self.reference.parameters()},
             "duration": self.duration, "dt": self.dt, "horizon": self.horizon, "alpha": list(self.alpha),
             "x0": dict(zip(self.state_names, self.x0)), "u0": dict(zip(self.input_names, self.u0)),
+            "shaped": self.shaped,
             "integrator": self.integrator, "verdict": self.verdict, "reason": self.reason,
             "exit_code": self.exit_code,
             "metrics": {"rmse": dict(self.rmse), "rmse_overall": self.rmse_overall, "band": self.band,
@@ -200,7 +202,9 @@ class Verification:
         icbf = "" if self.icbf_gamma is None else f" + I-CBF (gamma = {self.icbf_gamma:g})"
         lines = [(f"verify {self.model}: {self.law}{icbf} law, {self.duration:g} s at dt = {self.dt:g} s, "
                   f"T = {self.horizon:g} s, alpha = {alphas}"),
-                 f"reference: {self.reference.describe()}",
+                 f"reference: {self.reference.describe()}"
+                 + ("; the controller tracks its flat-shaped target (one Newton step per sample)" if self.shaped
+                    else ""),
                  f"plant: {self.integrator}",
                  f"verdict: {self.verdict.upper()} -- {self.reason}", ""]
         w = max([len(n) for n in self.output_names + self.input_names] + [7])
@@ -371,7 +375,8 @@ def _point(name: str, value, names) -> np.ndarray:
 
 
 def verify(model, law: Law | str | None = None, reference: Reference | str = "circle", duration=None,
-           alpha=None, horizon=None, dt=None, transform=None, x0=None, u0=None, disturbances=None) -> Verification:
+           alpha=None, horizon=None, dt=None, transform=None, x0=None, u0=None, disturbances=None,
+           shape: bool = False) -> Verification:
     """Simulate ``law`` tracking ``reference`` on ``model``'s nonlinear plant and judge the run.
 
     Parameters
@@ -395,6 +400,11 @@ def verify(model, law: Law | str | None = None, reference: Reference | str = "ci
     disturbances : dict, optional
         Passed to :func:`flatnr.simulate.simulate`: ``plant_params``,
         ``noise_std``, ``noise_seed``, ``input_delay``, ``actuator_limits``.
+    shape : bool, optional
+        Run the predictor law on the flat-shaped target of the reference
+        (:mod:`flatnr.shaping`: ``g(x*(t), u*(t + dt/2))`` from the closed-form
+        flat map along the reference) with ``alpha = 1/dt``, one Newton step
+        per sample; the reference must be analytic and ``alpha`` not given.
 
     Raises
     ------
@@ -414,6 +424,13 @@ def verify(model, law: Law | str | None = None, reference: Reference | str = "ci
     if duration is not None and not (isinstance(duration, (int, float, np.number)) and not isinstance(duration, bool)
                                      and math.isfinite(duration) and duration > 0):
         raise FlatnrError(f"duration must be a positive number of seconds, not {duration!r}")
+    if shape:
+        kind = law.kind if isinstance(law, Law) else (law or model.controller.law)
+        if kind != "predictor":
+            raise FlatnrError(f"{model.source}: shaping runs the predictor law (one Newton step per sample on the "
+                              f"flat-shaped target), not {kind}: choose --law predictor")
+        if alpha is not None:
+            raise FlatnrError("shaping sets alpha = 1/dt (one Newton step per sample): leave out --alpha")
     if not isinstance(law, Law):
         law = _law(model, law, transform, x0, u0)
     ref = reference if isinstance(reference, Reference) else make_reference(reference, model, law, x0, u0)
@@ -434,8 +451,12 @@ def verify(model, law: Law | str | None = None, reference: Reference | str = "ci
     duration = float(duration)
     if duration < dt_v:
         raise FlatnrError(f"duration {duration:g} s is shorter than one controller step dt = {dt_v:g} s")
+    target = None
+    if shape:
+        target = _shaped_target(model, transform, ref, T, dt_v)
+        a = np.full(d["alpha"].shape, 1.0 / dt_v)
     sim = simulate(law, x0, u0, ref.value, duration, ref.rate, alpha=a, horizon=T, dt=dt_v,
-                   **(disturbances or {}))
+                   target=target, **(disturbances or {}))
     mt = _metrics(sim, a, T, law.umin, law.umax, law.input_names, _region(model), ref.onset)
     verdict, reason = _verdict(sim, mt)
     return Verification(
@@ -448,4 +469,13 @@ def verify(model, law: Law | str | None = None, reference: Reference | str = "ci
         peak_error_after_transient=mt["peak_after"], early_peak=mt["early"], final_peak=mt["final"],
         window=mt["window"], inputs=mt["inputs"], region_exit=mt["region_exit"],
         outside_region=mt["outside"], status_counts=mt["status"], integrator=sim.integrator,
-        verdict=verdict, reason=reason, elapsed=time.perf_counter() - start)
+        verdict=verdict, reason=reason, elapsed=time.perf_counter() - start, shaped=bool(shape))
+
+
+def _shaped_target(model, transform, ref: Reference, horizon: float, dt: float):
+    """The flat-shaped target of ``ref`` for the predictor law, lead ``dt/2`` (see :mod:`flatnr.shaping`)."""
+    from .flatness import derive_transform
+    from .shaping import shaped_reference
+    if transform is None:
+        transform = derive_transform(model)
+    return shaped_reference(transform, ref.as_path(), horizon, lead=dt / 2)

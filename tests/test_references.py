@@ -212,3 +212,28 @@ def test_csv_reports_every_problem(tmp_path):
     with pytest.raises(ModelError) as info:
         from_csv(path, TWO)
     assert len(info.value.problems) == 2
+
+
+@pytest.mark.parametrize("names", [("a",), ("a", "b"), ("a", "b", "c")])
+@pytest.mark.parametrize("kind", ["circle", "lemniscate", "lane_change", "step"])
+@pytest.mark.parametrize("moving", [False, True])
+def test_as_path_has_the_references_value_and_rate(kind, names, moving):
+    """One pattern gives value() and as_path(); the hand-written rate() must equal the path's AD rate."""
+    from flatnr.references import BUILDERS
+    y0 = np.arange(1.0, len(names) + 1)
+    y0dot = np.linspace(0.7, -0.4, len(names)) if moving else np.zeros(len(names))
+    ref = BUILDERS[kind](names, y0, y0dot)
+    path = ref.as_path()
+    assert path is ref.as_path() and tuple(path.names) == tuple(names)
+    t = np.concatenate([np.linspace(-1.0, 25.0, 131), [0.0, 1.0, 2.0, 6.0]])
+    np.testing.assert_allclose(path.value(t), ref.value(t), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(path.rate(t), ref.rate(t), rtol=0, atol=1e-11)
+
+
+def test_a_table_has_no_path(tmp_path):
+    from flatnr.errors import FlatnrError
+    from flatnr.references import from_csv
+    f = tmp_path / "r.csv"
+    f.write_text("t,a\n0,0\n1,1\n2,0\n")
+    with pytest.raises(FlatnrError, match="analytic reference"):
+        from_csv(str(f), ["a"]).as_path()

@@ -167,3 +167,35 @@ def test_sixty_seconds_of_unicycle_circle_is_fast(unicycle):
         best = min(best, time.perf_counter() - start)
     print(f"\n60 s unicycle circle verified in {best:.3f} s warm: {60.0 / best:.0f}x real time")
     assert v.verdict == "converged" and v.simulation.t.size == 6001
+
+
+# ----------------------------------------------------------------------------
+# the flat-shaped target (--shape)
+# ----------------------------------------------------------------------------
+def test_shape_removes_most_of_the_predictor_error(unicycle):
+    m, tr = unicycle
+    plain = verify(m, law="predictor", reference="lemniscate", duration=12.0)
+    shaped = verify(m, law="predictor", reference="lemniscate", duration=12.0, transform=tr, shape=True)
+    assert shaped.shaped and not plain.shaped
+    assert shaped.alpha == (1 / shaped.dt,) * 2
+    assert shaped.verdict == "converged"
+    assert shaped.rmse_overall < 0.01 * plain.rmse_overall
+    assert shaped.to_dict()["shaped"] is True and "flat-shaped target" in shaped.format_text()
+    # the recorded error is against the reference, not the target: the target differs from it
+    np.testing.assert_allclose(shaped.simulation.ref, plain.simulation.ref)
+
+
+def test_shape_refusals(unicycle, tmp_path, capsys):
+    from flatnr.cli import main
+    m, tr = unicycle
+    with pytest.raises(FlatnrError, match="choose --law predictor"):
+        verify(m, law="dnrc", transform=tr, shape=True)
+    with pytest.raises(FlatnrError, match="leave out --alpha"):
+        verify(m, law="predictor", alpha=5.0, shape=True)
+    table = tmp_path / "ref.csv"
+    table.write_text("t,px,py\n0,0,0\n1,1,0\n2,2,1\n")
+    with pytest.raises(FlatnrError, match="analytic reference"):
+        verify(m, law="predictor", reference=str(table), transform=tr, shape=True)
+    assert main(["verify", "models/unicycle.toml", "--shape"]) == 2          # the model's law is dnrc
+    err = capsys.readouterr().err
+    assert "choose --law predictor" in err and "Traceback" not in err
