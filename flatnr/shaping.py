@@ -52,7 +52,7 @@ from .flatness import FlatTransform
 from .laws import predictor_function
 from .paths import MAX_ORDER, Path
 
-__all__ = ["ShapedController", "ShapedReference", "shaped_reference"]
+__all__ = ["ShapedController", "ShapedReference", "newton_design", "shaped_reference"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,6 +148,12 @@ def shaped_reference(transform: FlatTransform, path: Path, horizon: float, param
     function = ca.Function("shaped_reference", [t], ca.cse([target, rate, x_at, u_at]),
                            ["t"], ["target", "target_rate", "x_star", "u_star"])
     return ShapedReference(tuple(o.name for o in outputs), float(horizon), float(lead), path, function)
+
+
+def newton_design(transform: FlatTransform, path: Path, horizon: float, dt: float, **options):
+    """``(target, alpha)`` of the sampled design above: the target with ``lead = dt/2`` and ``alpha = 1/dt``,
+    for the predictor law without feedforward (``options`` go to :func:`shaped_reference`)."""
+    return shaped_reference(transform, path, horizon, lead=dt / 2, **options), 1.0 / dt
 
 
 class ShapedController:

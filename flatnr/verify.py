@@ -453,8 +453,10 @@ def verify(model, law: Law | str | None = None, reference: Reference | str = "ci
         raise FlatnrError(f"duration {duration:g} s is shorter than one controller step dt = {dt_v:g} s")
     target = None
     if shape:
-        target = _shaped_target(model, transform, ref, T, dt_v)
-        a = np.full(d["alpha"].shape, 1.0 / dt_v)
+        from .flatness import derive_transform
+        from .shaping import newton_design
+        target, newton_alpha = newton_design(transform or derive_transform(model), ref.as_path(), T, dt_v)
+        a = np.full(d["alpha"].shape, newton_alpha)
     sim = simulate(law, x0, u0, ref.value, duration, ref.rate, alpha=a, horizon=T, dt=dt_v,
                    target=target, **(disturbances or {}))
     mt = _metrics(sim, a, T, law.umin, law.umax, law.input_names, _region(model), ref.onset)
@@ -471,11 +473,3 @@ def verify(model, law: Law | str | None = None, reference: Reference | str = "ci
         outside_region=mt["outside"], status_counts=mt["status"], integrator=sim.integrator,
         verdict=verdict, reason=reason, elapsed=time.perf_counter() - start, shaped=bool(shape))
 
-
-def _shaped_target(model, transform, ref: Reference, horizon: float, dt: float):
-    """The flat-shaped target of ``ref`` for the predictor law, lead ``dt/2`` (see :mod:`flatnr.shaping`)."""
-    from .flatness import derive_transform
-    from .shaping import shaped_reference
-    if transform is None:
-        transform = derive_transform(model)
-    return shaped_reference(transform, ref.as_path(), horizon, lead=dt / 2)

@@ -11,7 +11,7 @@ from ..closed_loop import LawController, compute_us_max, compute_us_median, cpu_
 from ..laws import law_from_model, linearised_law, with_icbf
 from ..nmpc import NMPCController
 from ..paths import Path, path, ramp_path_time
-from ..shaping import ShapedController, shaped_reference
+from ..shaping import ShapedController, newton_design
 from ..simulate import simulate
 from .common import ScenarioResult, compiled_timing, model, scenario, step_time_us, step_timing, transform
 
@@ -104,18 +104,26 @@ def quadrotor_icbf(quick: bool) -> ScenarioResult:
 SHAPED_ICBF = "NR, RK4 predictor, flat-shaped target, Newton step + I-CBF"
 
 
+def _shaped_nr(m, law, ref: Path, T: float, dt: float, x0, u0, duration: float, every: int):
+    """The predictor ``law`` on the flat-shaped target, one Newton step per sample (:func:`newton_design`):
+    the closed loop, and the update time of the generated step plus the compiled shaping function (every
+    ``every``-th sample replayed), as ``{"median_us", "max_us", "cpu_median_us"}`` summed."""
+    target, alpha = newton_design(transform(m.name), ref, T, dt)
+    loop = run(m, ShapedController(LawController(law, alpha=alpha, horizon=T, dt=dt), target), x0, u0,
+               ref.value, ref.rate, duration, dt)
+    ahead = loop.t[:-1:every] + T
+    step = step_timing(m, None, loop.x[:-1:every], target.value(ahead), law=law, alpha=alpha, horizon=T, dt=dt)
+    shaping = compiled_timing(target.function, ahead)
+    return loop, alpha, {k: step[k] + shaping[k] for k in step}, shaping["median_us"]
+
+
 def _shaped_icbf_row(m, law, ref, kind, x0, u0, duration) -> dict:
-    dt, T = law.defaults["dt"], law.defaults["T"]
-    shaped = shaped_reference(transform(m.name), ref, T, lead=dt / 2)
-    loop = run(m, ShapedController(LawController(law, alpha=1.0 / dt, dt=dt), shaped), x0, u0, ref.value, ref.rate,
-               duration, dt)
+    loop, _, timing, _ = _shaped_nr(m, law, ref, law.defaults["T"], law.defaults["dt"], x0, u0, duration, 10)
     lo, hi = np.array(law.umin), np.array(law.umax)
-    ahead = loop.t[:-1:10] + T
-    step = step_timing(m, None, loop.x[:-1:10], shaped.value(ahead), law=law, alpha=1.0 / dt)
     return {"path": kind, "controller": SHAPED_ICBF, "rmse": rmse(loop),
             "peak_error": float(np.linalg.norm(loop.error, axis=1)[loop.t > RAMP].max()),
             "inputs_within_bounds": bool(np.all((loop.u >= lo - 1e-9) & (loop.u <= hi + 1e-9))),
-            "compute_us_median": step["median_us"] + compiled_timing(shaped.function, ahead)["median_us"]}
+            "compute_us_median": timing["median_us"]}
 
 
 def rmse_of(err) -> float:
@@ -154,23 +162,16 @@ def _nr_rows(system: str, T: float, alpha_raw: float, dt: float, duration: float
     """The NR row (flat-shaped target, one Newton step per sample) and the NMPC row of one configuration."""
     m, x0, u0, ref = _system(system)
     value, rate = ref.value, ref.rate
-    alpha = 1.0 / dt        # alpha dt = 1: the Euler step of the NR flow is one Newton iteration
-    law = law_from_model(m, "predictor", icbf=False)
-    shaped = shaped_reference(transform(system), ref, T, lead=dt / 2)
-    nr = run(m, ShapedController(LawController(law, alpha=alpha, horizon=T, dt=dt), shaped),
-             x0, u0, value, rate, duration, dt)
+    nr, alpha, timing, shaping_us = _shaped_nr(m, law_from_model(m, "predictor", icbf=False), ref, T, dt, x0, u0,
+                                               duration, 5)
     raw = run(m, LawController(law_from_model(m, "predictor_ff", icbf=False), alpha=alpha_raw, horizon=T, dt=dt),
               x0, u0, value, rate, duration, dt)
-    ahead = nr.t[:-1:5] + T
-    step = step_timing(m, None, nr.x[:-1:5], shaped.value(ahead), law=law, alpha=alpha, horizon=T, dt=dt)
-    shaping = compiled_timing(shaped.function, ahead)
     mpc = run(m, NMPCController(m, T, dt), x0, u0, value, rate, duration, dt)
     r_nr = {"system": system, "controller": "nr", "T": T, "alpha": alpha, "dt": dt, "rmse": rmse(nr),
             "peak_error": float(np.linalg.norm(nr.error, axis=1).max()),
-            "compute_us_median": step["median_us"] + shaping["median_us"],
-            "compute_us_max": step["max_us"] + shaping["max_us"],
-            "cpu_us_median": step["cpu_median_us"] + shaping["cpu_median_us"],
-            "step_us_median": step["median_us"], "shaping_us_median": shaping["median_us"],
+            "compute_us_median": timing["median_us"], "compute_us_max": timing["max_us"],
+            "cpu_us_median": timing["cpu_median_us"],
+            "step_us_median": timing["median_us"] - shaping_us, "shaping_us_median": shaping_us,
             "rmse_unshaped": rmse(raw), "alpha_unshaped": alpha_raw}
     r_mpc = {"system": system, "controller": "nmpc", "T": T, "alpha": None, "dt": dt, "rmse": rmse(mpc),
              "peak_error": float(np.linalg.norm(mpc.error, axis=1).max()),
