@@ -316,6 +316,53 @@ def response_png(plot: dict | None) -> bytes:
     return _png(fig)
 
 
+def curves_png(plot: dict | None) -> bytes:
+    """Draw labelled curves on one axis, e.g. the tracking error of several controllers over time.
+
+    Parameters
+    ----------
+    plot : dict or None
+        ``{"title", "xlabel", "ylabel", "log": bool, "series": [{"label", "x", "y", "dashed", "colour"}, ...]}``
+        (``colour``: an index into the colour cycle, default the series' position);
+        with ``log`` the y axis is logarithmic and non-positive or non-finite
+        points are left out (a gap in the curve).
+
+    Returns
+    -------
+    bytes
+        A 640 x 480 PNG (a solid series of at most 30 points gets markers);
+        a "no data" figure when no series has a point.
+    """
+    plot = plot or {}
+    title = _label(plot.get("title") or "Curves")
+    log = bool(plot.get("log"))
+    curves = []
+    for k, series in enumerate(s for s in plot.get("series") or [] if isinstance(s, dict)):
+        x, y = _series(_floats(series.get("x")), series.get("y"))
+        keep = np.isfinite(x) & np.isfinite(y) & ((y > 0) if log else True)
+        if keep.any():
+            curves.append((np.where(keep, x, np.nan), np.where(keep, y, np.nan), k, series))
+    if not curves:
+        return _no_data(title)
+    fig = _figure()
+    fig.subplots_adjust(left=0.14)           # room for long tick labels (-0.100, 10^-10) and the y label
+    ax = fig.subplots()
+    for x, y, k, series in curves:
+        colour = series.get("colour", k)
+        colour = int(colour) if isinstance(colour, (int, float)) and math.isfinite(colour) else k
+        ax.plot(x, y, color=f"C{colour % 10}", linestyle="--" if series.get("dashed") else "-", linewidth=1.4,
+                marker="o" if len(x) <= 30 and not series.get("dashed") else None, markersize=4,
+                label=_label(series.get("label", f"series {k}")))
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel(_label(plot.get("xlabel") or "t [s]"))
+    ax.set_ylabel(_label(plot.get("ylabel") or ""))
+    ax.grid(True, alpha=0.3, which="both" if log else "major")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title)
+    return _png(fig)
+
+
 def png_data_uri(png: bytes) -> str:
     """Return ``png`` as a ``data:image/png;base64,...`` URI for embedding in HTML.
 

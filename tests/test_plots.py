@@ -37,6 +37,13 @@ def _response() -> dict:
                        {"label": "omega", "values": np.cos(t).tolist(), "min": None, "max": None}]}
 
 
+def _curves() -> dict:
+    t = np.linspace(0.0, 5.0, 51)
+    return {"title": "tracking error", "xlabel": "t [s]", "ylabel": "|e| [m]", "log": True,
+            "series": [{"label": "nr", "x": t.tolist(), "y": (1e-6 * np.exp(-t)).tolist()},
+                       {"label": "nmpc", "x": t.tolist(), "y": (1e-4 * (1 + np.sin(t))).tolist(), "dashed": True}]}
+
+
 def _size(figsize) -> tuple[int, int]:
     return round(figsize[1] * plots.DPI), round(figsize[0] * plots.DPI)
 
@@ -48,8 +55,9 @@ def _decode(png: bytes) -> np.ndarray:
 
 CASES = [(plots.root_locus_png, _root_locus, plots.FIGSIZE),
          (plots.stability_region_png, _region, plots.FIGSIZE),
-         (plots.response_png, _response, plots.RESPONSE_FIGSIZE)]
-IDS = ["root_locus", "stability_region", "response"]
+         (plots.response_png, _response, plots.RESPONSE_FIGSIZE),
+         (plots.curves_png, _curves, plots.FIGSIZE)]
+IDS = ["root_locus", "stability_region", "response", "curves"]
 
 
 @pytest.fixture(scope="module")
@@ -139,3 +147,14 @@ def test_plots_never_import_pyplot_or_touch_rcparams():
     before = raw()
     plots.root_locus_png({"alphas": [1.0], "roots": [[[-1.0, 0.0]]]})
     assert raw() == before
+
+
+def test_curves_log_scale_skips_non_positive_points():
+    data = _curves()
+    data["series"][0]["y"][3] = 0.0            # a zero and a NaN on a log axis: gaps, not an error
+    data["series"][0]["y"][4] = float("nan")
+    assert plots.curves_png(data).startswith(PNG_SIGNATURE)
+    only_zeros = {"log": True, "series": [{"label": "e", "x": [0.0, 1.0], "y": [0.0, 0.0]}]}
+    assert plots.curves_png(only_zeros) == plots._no_data("Curves")
+    linear = {"series": [{"label": "e", "x": [0.0, 1.0], "y": [0.0, -1.0]}]}
+    assert plots.curves_png(linear) != plots._no_data("Curves")

@@ -20,6 +20,8 @@ def test_quick_scenario(name):
     failed = [c for c, holds in res.claims if not holds]
     assert not failed, failed
     assert f"## {name}" in format_markdown(res)
+    assert res.plots, "every scenario draws at least one figure"
+    assert all(png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 5000 for png in res.plots.values())
 
 
 def test_list_and_errors(capsys):

@@ -10,10 +10,11 @@ from ..baselines import CascadedPID, FeedbackLinearisation
 from ..closed_loop import LawController, compute_us_max, compute_us_median, cpu_us_median, rmse, run
 from ..laws import law_from_model, linearised_law, with_icbf
 from ..nmpc import NMPCController
+from ..plots import curves_png
 from ..paths import Path, path, ramp_path_time
 from ..shaping import ShapedController, newton_design
 from ..simulate import simulate
-from .common import ScenarioResult, compiled_timing, model, scenario, step_time_us, step_timing, transform
+from .common import ScenarioResult, compiled_timing, curve, model, scenario, step_time_us, step_timing, transform
 
 RAMP = 2.0          # s: every path starts from hover with a smooth speed ramp
 Z0 = 1.0            # m: hover height
@@ -54,12 +55,14 @@ def quadrotor_icbf(quick: bool) -> ScenarioResult:
         ("horizontal circle", "vertical circle", "short lemniscate", "tall lemniscate")
     duration = 12.0 if quick else 20.0
     dt = m.controller.dt
-    rows = []
+    rows, plots = [], {}
     for kind in paths:
         ref = _path(kind, 1.0, [o.name for o in m.outputs])
         value, rate = ref.value, ref.rate
+        curves = []
         for label, law in laws.items():
             sim = simulate(law, x0, u0, value, duration, rate)
+            curves.append(curve(label, sim.t, sim.error))
             T = law.defaults["T"]
             lo, hi = np.array(law.umin), np.array(law.umax)
             inside = bool(np.all((sim.u >= lo - 1e-9) & (sim.u <= hi + 1e-9)))
@@ -67,8 +70,13 @@ def quadrotor_icbf(quick: bool) -> ScenarioResult:
                          "peak_error": float(np.linalg.norm(sim.error, axis=1)[sim.t > RAMP].max()),
                          "inputs_within_bounds": inside,
                          "compute_us_median": step_time_us(m, None, sim.x[:-1:10], value(sim.t[:-1:10] + T), law=law)})
-        rows.append(_shaped_icbf_row(m, laws["NR, RK4 predictor + I-CBF"], ref, kind, x0, u0, duration))
+        row, loop = _shaped_icbf_row(m, laws["NR, RK4 predictor + I-CBF"], ref, kind, x0, u0, duration)
+        rows.append(row)
+        curves.append(curve(SHAPED_ICBF, loop.t, loop.error))
         pid = run(m, CascadedPID(m), x0, u0, value, rate, duration, dt)
+        curves.append(curve("cascaded PID", pid.t, pid.error, dashed=True))
+        plots[f"quadrotor-icbf-{kind.replace(' ', '-')}"] = curves_png(
+            {"title": f"quadrotor, {kind}: tracking error", "ylabel": "|r - y| [m]", "log": True, "series": curves})
         rows.append({"path": kind, "controller": "cascaded PID", "rmse": rmse(pid),
                      "peak_error": float(np.linalg.norm(pid.error, axis=1)[pid.t > RAMP].max()),
                      "inputs_within_bounds": bool(np.all((pid.u >= np.array(laws["NR, RK4 predictor + I-CBF"].umin) - 1e-9)
@@ -98,7 +106,7 @@ def quadrotor_icbf(quick: bool) -> ScenarioResult:
              "per sample) and the target g(x*(t), u*(t + dt/2)) from the flat map along the path "
              "(flatnr.shaping); compute time: generated controller plus the compiled shaping function"]
     return ScenarioResult("quadrotor-icbf", "quadrotor: I-CBF NR predictors versus cascaded PID", tuple(rows),
-                          tuple(notes), tuple(claims))
+                          tuple(notes), tuple(claims), plots)
 
 
 SHAPED_ICBF = "NR, RK4 predictor, flat-shaped target, Newton step + I-CBF"
@@ -117,13 +125,13 @@ def _shaped_nr(m, law, ref: Path, T: float, dt: float, x0, u0, duration: float, 
     return loop, alpha, {k: step[k] + shaping[k] for k in step}, shaping["median_us"]
 
 
-def _shaped_icbf_row(m, law, ref, kind, x0, u0, duration) -> dict:
+def _shaped_icbf_row(m, law, ref, kind, x0, u0, duration):
     loop, _, timing, _ = _shaped_nr(m, law, ref, law.defaults["T"], law.defaults["dt"], x0, u0, duration, 10)
     lo, hi = np.array(law.umin), np.array(law.umax)
     return {"path": kind, "controller": SHAPED_ICBF, "rmse": rmse(loop),
             "peak_error": float(np.linalg.norm(loop.error, axis=1)[loop.t > RAMP].max()),
             "inputs_within_bounds": bool(np.all((loop.u >= lo - 1e-9) & (loop.u <= hi + 1e-9))),
-            "compute_us_median": timing["median_us"]}
+            "compute_us_median": timing["median_us"]}, loop
 
 
 def rmse_of(err) -> float:
@@ -158,8 +166,9 @@ def _system(name: str):
     return m, x0, u0, _blimp_path(names)
 
 
-def _nr_rows(system: str, T: float, alpha_raw: float, dt: float, duration: float) -> tuple[dict, dict]:
-    """The NR row (flat-shaped target, one Newton step per sample) and the NMPC row of one configuration."""
+def _nr_rows(system: str, T: float, alpha_raw: float, dt: float, duration: float):
+    """The NR row (flat-shaped target, one Newton step per sample), the NMPC row and the error curves of
+    one configuration."""
     m, x0, u0, ref = _system(system)
     value, rate = ref.value, ref.rate
     nr, alpha, timing, shaping_us = _shaped_nr(m, law_from_model(m, "predictor", icbf=False), ref, T, dt, x0, u0,
@@ -180,7 +189,10 @@ def _nr_rows(system: str, T: float, alpha_raw: float, dt: float, duration: float
     r_nr["nmpc_time_over_nr"] = r_mpc["compute_us_median"] / r_nr["compute_us_median"]
     r_nr["rmse_over_nmpc"] = r_nr["rmse"] / r_mpc["rmse"]
     r_nr["unshaped_rmse_over_nmpc"] = r_nr["rmse_unshaped"] / r_mpc["rmse"]
-    return r_nr, r_mpc
+    curves = [curve("NR, flat-shaped target", nr.t, nr.error),
+              curve(f"NR unshaped (feedforward law, alpha = {alpha_raw:g})", raw.t, raw.error),
+              curve("NMPC", mpc.t, mpc.error, dashed=True)]
+    return r_nr, r_mpc, curves
 
 
 @scenario("nmpc-comparison", "NR versus nonlinear MPC (IPOPT) and feedback linearisation on a quadrotor and a blimp")
@@ -193,11 +205,19 @@ def nmpc_comparison(quick: bool) -> ScenarioResult:
     configs = [("quadrotor", 0.1, 30.0, 0.01), ("blimp", 0.2, 10.0, 0.05)]
     if not quick:       # the shorter horizon where NMPC loses the path and NR does not
         configs = [("quadrotor", 0.05, 40.0, 0.01)] + configs[:1] + [("blimp", 0.15, 10.0, 0.05)] + configs[1:]
-    rows = []
+    rows, curves = [], {}
     for system, T, alpha_raw, dt in configs:
-        rows += _nr_rows(system, T, alpha_raw, dt, duration[system])
+        r_nr, r_mpc, curves[system, T] = _nr_rows(system, T, alpha_raw, dt, duration[system])
+        rows += [r_nr, r_mpc]
     m, x0, u0, ref = _system("blimp")
     fbl = run(m, FeedbackLinearisation(m), x0, u0, ref.value, ref.rate, duration["blimp"], 0.05)
+    plots = {}
+    for (system, T), series in curves.items():
+        if system == "blimp":
+            series = [*series, curve("feedback linearisation", fbl.t, fbl.error, dashed=True)]
+        plots[f"nmpc-comparison-{system}-T{T:g}"] = curves_png(
+            {"title": f"{system}, T = {T:g} s: tracking error", "ylabel": "|r - y| [m]", "log": True,
+             "series": series})
     rows.append({"system": "blimp", "controller": "fbl", "T": None, "alpha": None, "dt": 0.05, "rmse": rmse(fbl),
                  "peak_error": float(np.linalg.norm(fbl.error, axis=1).max()),
                  "compute_us_median": compute_us_median(fbl), "compute_us_max": compute_us_max(fbl),
@@ -228,4 +248,4 @@ def nmpc_comparison(quick: bool) -> ScenarioResult:
              "excluded",
              "blimp: models/blimp.toml (GT-MAB-like 4-DOF model, see its description for the source)"]
     return ScenarioResult("nmpc-comparison", "NR versus NMPC and feedback linearisation", tuple(rows), tuple(notes),
-                          tuple(claims))
+                          tuple(claims), plots)

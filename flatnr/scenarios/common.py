@@ -99,6 +99,19 @@ def format_markdown(res: ScenarioResult, plot_dir: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def curve(label: str, t, values, dashed: bool = False, colour: int | None = None, points: int = 800) -> dict:
+    """A :func:`flatnr.plots.curves_png` series over time, thinned to about ``points`` samples; a 2-D
+    ``values`` (one column per output) is drawn as its row norm."""
+    t, v = np.asarray(t, float), np.asarray(values, float)
+    n = min(len(t), len(v))
+    t, v = t[:n], (np.linalg.norm(v[:n], axis=1) if v.ndim == 2 else v[:n])
+    stride = max(1, n // points)
+    out = {"label": label, "x": t[::stride].tolist(), "y": v[::stride].tolist(), "dashed": dashed}
+    if colour is not None:
+        out["colour"] = colour
+    return out
+
+
 def rmse(err: np.ndarray) -> float:
     e = np.linalg.norm(np.atleast_2d(err).reshape(len(err), -1), axis=1)
     return float(np.sqrt(np.mean(e ** 2))) if np.all(np.isfinite(e)) else float("inf")

@@ -5,9 +5,10 @@ import numpy as np
 
 from ..koopman import fit_edmd, koopman_law
 from ..laws import predictor_law
+from ..plots import curves_png
 from ..references import ramp_time
 from ..simulate import simulate
-from .common import ScenarioResult, model, scenario, step_time_us
+from .common import ScenarioResult, curve, model, scenario, step_time_us
 
 #: EDMD is fitted near the operating conditions of each reference: with z+ = Az + Bu, dg/du is an
 #: average over the data (see flatnr.koopman), so a region much wider than the task biases it
@@ -39,13 +40,15 @@ CASES = {
 
 @scenario("koopman", "EDMD (Koopman) predictor NR versus the model-based predictor NR")
 def koopman(quick: bool) -> ScenarioResult:
-    rows = []
+    rows, series = [], []
     for name, (fit_kw, ref, x0, u0, duration) in CASES.items():
         m = model(name)
         edmd = fit_edmd(m, samples=800 if quick else 2000, **fit_kw)
         skip = round(2.0 / m.controller.dt)
         for label, law in (("koopman", koopman_law(m, edmd)), ("model-based", predictor_law(m))):
             sim = simulate(law, x0, u0, ref, duration)
+            series.append(curve(f"{name}, {label}", sim.t, sim.error, dashed=label != "koopman",
+                                colour=len(series) // 2))
             err = np.linalg.norm(sim.error[skip:], axis=1)
             T = law.defaults["T"]
             us = step_time_us(m, None, sim.x[:-1:20], ref(sim.t[:-1:20] + T), law=law)
@@ -65,5 +68,7 @@ def koopman(quick: bool) -> ScenarioResult:
              "predictor over N = T / dt_data steps with u held, dg/du = C sum A^j B constant",
              "crane and differential drive fitted on a region near the task (dg/du is an average over the data)",
              "errors from t = 2 s; the model-based predictor is flatnr's RK4 predictor NR"]
+    plot = curves_png({"title": "Koopman (solid) and model-based (dashed) NR: tracking error",
+                       "ylabel": "|r - y|", "log": True, "series": series})
     return ScenarioResult("koopman", "Koopman/EDMD predictor NR versus model-based predictor NR", tuple(rows),
-                          tuple(notes), tuple(claims))
+                          tuple(notes), tuple(claims), {"koopman-error": plot})

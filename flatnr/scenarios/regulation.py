@@ -11,8 +11,9 @@ from ..flatness import derive_transform
 from ..laws import flat_law, memoryless_law
 from ..linearise import linearised_model
 from ..nrpoly import analyse_channel
+from ..plots import curves_png
 from ..simulate import simulate
-from .common import ScenarioResult, model, scenario, step_time_us
+from .common import ScenarioResult, curve, model, scenario, step_time_us
 
 BAND = 0.02          # all states within this: converged
 
@@ -71,8 +72,13 @@ def cartpole(quick: bool) -> ScenarioResult:
              f"converged: every state within {BAND} of the upright; region of attraction: fraction of {samples} "
              "random initial conditions (p, theta, omega in +-0.5, +-0.6, +-0.5) that converge within 15 s; "
              "the controller is generated (flatnr codegen) from the linearised model"]
+    series = [{"label": f"theta0 = {th:g} rad", "x": [r["peak_force_N"] for r in rows if r["theta0_rad"] == th],
+               "y": [r["convergence_time_s"] if r["convergence_time_s"] is not None else float("nan")
+                     for r in rows if r["theta0_rad"] == th]} for th in angles]
+    plot = curves_png({"title": f"cart-pole DNRC, T = {', '.join(f'{T:g}' for T in horizons)} s (right to left)",
+                       "xlabel": "peak force [N]", "ylabel": "convergence time [s]", "series": series})
     return ScenarioResult("cartpole-regulation", "cart-pole DNRC regulation: convergence time versus peak input",
-                          tuple(rows), tuple(notes), tuple(claims))
+                          tuple(rows), tuple(notes), tuple(claims), {"cartpole-tradeoff": plot})
 
 
 @scenario("memoryless", "NR flow on a static nonlinear map tracking a moving reference")
@@ -84,8 +90,8 @@ def memoryless(quick: bool) -> ScenarioResult:
     amp = np.array([1.0, 0.5])
     bound_rate = float(np.hypot(*amp) * w)      # sup |r'| for r = (sin wt, 0.5 cos wt)
     alphas = (5.0, 20.0) if quick else (2.0, 5.0, 10.0, 20.0, 50.0)
-    rows = []
-    for a in alphas:
+    rows, series = [], []
+    for k_alpha, a in enumerate(alphas):
         law = memoryless_law(g, [u1, u2], alpha=a, dt=dt)
         z = np.array([0.3, -0.2])
         steps = int(12.0 / dt)
@@ -99,6 +105,9 @@ def memoryless(quick: bool) -> ScenarioResult:
             times[k] = time.perf_counter() - t0
             errs[k] = np.linalg.norm(r - np.array(gf(*z)))
         late = errs[int(6.0 / dt):]
+        series += [curve(f"alpha = {a:g}", np.arange(steps) * dt, errs, colour=k_alpha),
+                   {"label": f"|r'|/alpha = {bound_rate / a:.3g}", "x": [0.0, steps * dt],
+                    "y": [bound_rate / a] * 2, "dashed": True, "colour": k_alpha}]
         rows.append({"alpha": a, "rmse": float(np.sqrt(np.mean(late ** 2))), "peak_error": float(late.max()),
                      "bound_rate_over_alpha": bound_rate / a, "ratio_to_bound": float(late.max() / (bound_rate / a)),
                      "compute_us_median": float(1e6 * np.median(times))})
@@ -107,5 +116,7 @@ def memoryless(quick: bool) -> ScenarioResult:
                                                  for r in rows))]
     notes = ["g(u) = (u1 + u2^3/3, u2 + sin(u1)/2), r(t) = (sin t, 0.5 cos t); flow integrated by Euler at dt = 1 ms; "
              "limsup over t in [6, 12] s; compute time: the CasADi step called from Python"]
+    plot = curves_png({"title": "memoryless NR: error and its bound", "ylabel": "|r - g(u)|", "log": True,
+                       "series": series})
     return ScenarioResult("memoryless", "memoryless NR flow versus its error bound", tuple(rows), tuple(notes),
-                          tuple(claims))
+                          tuple(claims), {"memoryless-error": plot})

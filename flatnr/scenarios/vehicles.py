@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..laws import law_from_model
-from ..plots import response_png
+from ..plots import curves_png, response_png
 from ..simulate import plant_rk4, simulate
-from .common import ScenarioResult, model, rmse, scenario, step_time_us, transform
+from .common import ScenarioResult, curve, model, rmse, scenario, step_time_us, transform
 
 # --- dynamic bicycle ------------------------------------------------------------------------
 CURVE_RADIUS = 80.0          # m
@@ -118,10 +118,16 @@ def bicycle_lane_change(quick: bool) -> ScenarioResult:
 
 
 # --- platoon ----------------------------------------------------------------------------------
+def _behind(state: np.ndarray, spacing: float) -> np.ndarray:
+    """The point ``spacing`` behind a robot along its heading."""
+    return state[:2] - spacing * np.array([np.cos(state[2]), np.sin(state[2])])
+
+
 @scenario("platoon", "four differential-drive robots, each tracking a point behind the one in front")
 def platoon(quick: bool) -> ScenarioResult:
     """The leader tracks a circle; robot i tracks the point SPACING behind robot i-1 along its
-    heading, predicted T ahead from its current velocity (what robot i can measure)."""
+    heading, predicted T ahead from that point's velocity (a backward difference of the measured
+    predecessor pose: what robot i can measure)."""
     m = model("differential_drive")
     law = law_from_model(m, "dnrc", transform=transform("differential_drive"))
     spacing, radius, speed = 0.6, 3.0, 0.5
@@ -138,7 +144,7 @@ def platoon(quick: bool) -> ScenarioResult:
     steps = int(round(duration / dt))
     err = np.zeros((steps, 4))
     gap = np.zeros((steps, 3))
-    xs_prev = None                       # the states one step earlier (for the predecessors' velocity)
+    xs_prev = None                       # the states one step earlier (for the tracking points' velocity)
     for k in range(steps):
         t = k * dt
         states = [x.copy() for x in xs]
@@ -148,10 +154,11 @@ def platoon(quick: bool) -> ScenarioResult:
                 now = leader_ref(t)
             else:
                 a = states[i - 1]
-                head = np.array([np.cos(a[2]), np.sin(a[2])])
-                point = a[:2] - spacing * head
-                vel_prev = (a[:2] - xs_prev[i - 1][:2]) / dt if xs_prev is not None else np.zeros(2)
-                ref = point + T * vel_prev
+                point = _behind(a, spacing)
+                # the tracking point's own velocity, by a backward difference over one step (the
+                # predecessor's velocity alone would miss the point's swing when the predecessor turns)
+                vel = (point - _behind(xs_prev[i - 1], spacing)) / dt if xs_prev is not None else np.zeros(2)
+                ref = point + T * vel
                 now = point
             z_next, u, st = law.run_step(zs[i], states[i], ref)
             zs[i] = z_next
@@ -177,9 +184,16 @@ def platoon(quick: bool) -> ScenarioResult:
               ("every spacing error converges below 2 cm", all(r["spacing_error_final"] < 0.02 for r in rows[1:]))]
     notes = [f"differential drive, flat DNRC (T = {T:g} s, alpha = {law.defaults['alpha'][0]:g}); leader on a circle "
              f"of radius {radius:g} m at {speed:g} m/s; desired spacing {spacing:g} m behind the predecessor along its "
-             "heading, that point predicted T ahead from the predecessor's measured velocity"]
+             "heading, that point predicted T ahead (linearly) from its velocity, a backward difference of the "
+             "predecessor's measured pose; the followers' remaining error is that extrapolation's, about "
+             "|point''| T^2 / 2"]
+    t = np.arange(steps) * dt
+    series = [curve(f"robot {i}: tracking-point error", t, err[:, i], colour=i) for i in range(4)]
+    series += [curve(f"robot {i}: spacing error", t, gap[:, i - 1], dashed=True, colour=i) for i in range(1, 4)]
+    plot = curves_png({"title": "platoon: tracking-point and spacing errors", "ylabel": "[m]", "log": True,
+                       "series": series})
     return ScenarioResult("platoon", "four differential-drive robots in a platoon", tuple(rows), tuple(notes),
-                          tuple(claims))
+                          tuple(claims), {"platoon-errors": plot})
 
 
 # --- flat vs original -------------------------------------------------------------------------
@@ -193,11 +207,15 @@ def _equivalence(name: str, quick: bool) -> ScenarioResult:
     w = speed / radius
     ref = lambda t: np.stack([radius * np.sin(w * t), radius * (1 - np.cos(w * t))], 1)   # noqa: E731
     x0, u0 = np.array([0.0, 0.3, 0.0]), np.array([speed, 0.0])
-    rows = []
+    rows, series = [], []
     for alpha, T in configs:
         a = simulate(flat, x0, u0, ref, 20.0, alpha=alpha, horizon=T)
         b = simulate(orig, x0, u0, ref, 20.0, alpha=alpha, horizon=T)
         gap = np.linalg.norm(a.y - b.y, axis=1)
+        k = len(series) // 2
+        series += [curve(f"alpha = {alpha:g}, T = {T:g} s: |y_flat - y_original|", a.t, gap, colour=k),
+                   curve(f"alpha = {alpha:g}, T = {T:g} s: tracking error (original)", b.t, b.error, dashed=True,
+                         colour=k)]
         rows.append({"alpha": alpha, "T": T, "rmse_flat": rmse(a.error), "rmse": rmse(b.error),
                      "peak_error": float(np.linalg.norm(b.error, axis=1)[len(b.t) // 2:].max()),
                      "max_output_gap_m": float(gap.max()), "gap_after_5s_m": float(gap[a.t >= 5].max()),
@@ -209,20 +227,24 @@ def _equivalence(name: str, quick: bool) -> ScenarioResult:
     notes = [f"{name}: NR in flat coordinates (DNRC with the closed-form reverse map) versus predictor-based NR on the "
              "original dynamics (RK4 predictor, AD Jacobian), same alpha and T; circle of radius "
              f"{radius:g} m at {speed:g} m/s from a 0.3 m offset; gap = |y_flat - y_original|"]
-    return ScenarioResult(f"flat-{name.split('_')[-1]}", "", tuple(rows), tuple(notes), tuple(claims))
+    stem = f"flat-{name.split('_')[-1]}"
+    plot = curves_png({"title": f"{name}: flat versus original-dynamics NR", "ylabel": "[m]", "log": True,
+                       "series": series})
+    return ScenarioResult(stem, "", tuple(rows), tuple(notes), tuple(claims), {f"{stem}-gap": plot})
 
 
 @scenario("flat-unicycle", "NR in flat coordinates versus NR on the original unicycle dynamics")
 def flat_unicycle(quick: bool) -> ScenarioResult:
     r = _equivalence("unicycle", quick)
-    return ScenarioResult("flat-unicycle", "flat NR versus original-dynamics NR, unicycle", r.rows, r.notes, r.claims)
+    return ScenarioResult("flat-unicycle", "flat NR versus original-dynamics NR, unicycle", r.rows, r.notes, r.claims,
+                          r.plots)
 
 
 @scenario("flat-bicycle", "NR in flat coordinates versus NR on the original kinematic-bicycle dynamics")
 def flat_bicycle(quick: bool) -> ScenarioResult:
     r = _equivalence("kinematic_bicycle", quick)
     return ScenarioResult("flat-bicycle", "flat NR versus original-dynamics NR, kinematic bicycle", r.rows,
-                          r.notes, r.claims)
+                          r.notes, r.claims, r.plots)
 
 
 # --- horizons ---------------------------------------------------------------------------------
@@ -231,11 +253,12 @@ def bicycle_horizons(quick: bool) -> ScenarioResult:
     from ..verify import verify
     m = model("kinematic_bicycle")
     horizons = (0.2, 1.0) if quick else (0.1, 0.2, 0.5, 1.0, 2.0)
-    rows = []
+    rows, series = [], []
     for T in horizons:
         v = verify(m, law="snrc", reference="lane_change", duration=10.0, horizon=T, transform=transform("kinematic_bicycle"))
         sim = v.simulation
         steer = sim.u[:, 1]
+        series.append(curve(f"T = {T:g} s", sim.t[:-1], steer))
         rows.append({"T": T, "rmse": v.rmse_overall, "peak_error": v.peak_error_after_transient,
                      "max_steer_rad": float(np.abs(steer).max()),
                      "max_steer_rate_rad_s": float(np.abs(np.diff(steer)).max() / sim.t[1]),
@@ -248,5 +271,7 @@ def bicycle_horizons(quick: bool) -> ScenarioResult:
               ("a shorter horizon gives sharper input transients", all(a >= b for a, b in zip(rate, rate[1:])))]
     notes = ["kinematic bicycle, flat SNRC (alpha -> infinity), lane change of flatnr verify at the initial speed; "
              "steering bound 0.6 rad"]
+    plot = curves_png({"title": "kinematic bicycle, SNRC lane change: steering per horizon",
+                       "ylabel": "delta [rad]", "series": series})
     return ScenarioResult("bicycle-horizons", "kinematic bicycle, SNRC horizon trade-off", tuple(rows), tuple(notes),
-                          tuple(claims))
+                          tuple(claims), {"bicycle-horizons-steering": plot})
