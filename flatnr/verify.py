@@ -472,4 +472,3 @@ def verify(model, law: Law | str | None = None, reference: Reference | str = "ci
         window=mt["window"], inputs=mt["inputs"], region_exit=mt["region_exit"],
         outside_region=mt["outside"], status_counts=mt["status"], integrator=sim.integrator,
         verdict=verdict, reason=reason, elapsed=time.perf_counter() - start, shaped=bool(shape))
-

@@ -15,6 +15,7 @@ from ..paths import Path, path, ramp_path_time
 from ..shaping import ShapedController, newton_design
 from ..simulate import simulate
 from .common import ScenarioResult, compiled_timing, curve, model, scenario, step_time_us, step_timing, transform
+from .common import rmse as array_rmse
 
 RAMP = 2.0          # s: every path starts from hover with a smooth speed ramp
 Z0 = 1.0            # m: hover height
@@ -66,7 +67,7 @@ def quadrotor_icbf(quick: bool) -> ScenarioResult:
             T = law.defaults["T"]
             lo, hi = np.array(law.umin), np.array(law.umax)
             inside = bool(np.all((sim.u >= lo - 1e-9) & (sim.u <= hi + 1e-9)))
-            rows.append({"path": kind, "controller": label, "rmse": rmse_of(sim.error),
+            rows.append({"path": kind, "controller": label, "rmse": array_rmse(sim.error),
                          "peak_error": float(np.linalg.norm(sim.error, axis=1)[sim.t > RAMP].max()),
                          "inputs_within_bounds": inside,
                          "compute_us_median": step_time_us(m, None, sim.x[:-1:10], value(sim.t[:-1:10] + T), law=law)})
@@ -114,29 +115,23 @@ SHAPED_ICBF = "NR, RK4 predictor, flat-shaped target, Newton step + I-CBF"
 
 def _shaped_nr(m, law, ref: Path, T: float, dt: float, x0, u0, duration: float, every: int):
     """The predictor ``law`` on the flat-shaped target, one Newton step per sample (:func:`newton_design`):
-    the closed loop, and the update time of the generated step plus the compiled shaping function (every
-    ``every``-th sample replayed), as ``{"median_us", "max_us", "cpu_median_us"}`` summed."""
+    the closed loop, alpha, and the per-update times of the generated step and of the compiled shaping
+    function (every ``every``-th sample replayed), each ``{"median_us", "max_us", "cpu_median_us"}``."""
     target, alpha = newton_design(transform(m.name), ref, T, dt)
     loop = run(m, ShapedController(LawController(law, alpha=alpha, horizon=T, dt=dt), target), x0, u0,
                ref.value, ref.rate, duration, dt)
     ahead = loop.t[:-1:every] + T
     step = step_timing(m, None, loop.x[:-1:every], target.value(ahead), law=law, alpha=alpha, horizon=T, dt=dt)
-    shaping = compiled_timing(target.function, ahead)
-    return loop, alpha, {k: step[k] + shaping[k] for k in step}, shaping["median_us"]
+    return loop, alpha, step, compiled_timing(target.function, ahead)
 
 
 def _shaped_icbf_row(m, law, ref, kind, x0, u0, duration):
-    loop, _, timing, _ = _shaped_nr(m, law, ref, law.defaults["T"], law.defaults["dt"], x0, u0, duration, 10)
+    loop, _, step, shaping = _shaped_nr(m, law, ref, law.defaults["T"], law.defaults["dt"], x0, u0, duration, 10)
     lo, hi = np.array(law.umin), np.array(law.umax)
     return {"path": kind, "controller": SHAPED_ICBF, "rmse": rmse(loop),
             "peak_error": float(np.linalg.norm(loop.error, axis=1)[loop.t > RAMP].max()),
             "inputs_within_bounds": bool(np.all((loop.u >= lo - 1e-9) & (loop.u <= hi + 1e-9))),
-            "compute_us_median": timing["median_us"]}, loop
-
-
-def rmse_of(err) -> float:
-    e = np.linalg.norm(err, axis=1)
-    return float(np.sqrt(np.mean(e ** 2))) if np.all(np.isfinite(e)) else float("inf")
+            "compute_us_median": step["median_us"] + shaping["median_us"]}, loop
 
 
 def _blimp_start(m):
@@ -171,16 +166,17 @@ def _nr_rows(system: str, T: float, alpha_raw: float, dt: float, duration: float
     one configuration."""
     m, x0, u0, ref = _system(system)
     value, rate = ref.value, ref.rate
-    nr, alpha, timing, shaping_us = _shaped_nr(m, law_from_model(m, "predictor", icbf=False), ref, T, dt, x0, u0,
-                                               duration, 5)
+    nr, alpha, step, shaping = _shaped_nr(m, law_from_model(m, "predictor", icbf=False), ref, T, dt, x0, u0,
+                                          duration, 5)
     raw = run(m, LawController(law_from_model(m, "predictor_ff", icbf=False), alpha=alpha_raw, horizon=T, dt=dt),
               x0, u0, value, rate, duration, dt)
     mpc = run(m, NMPCController(m, T, dt), x0, u0, value, rate, duration, dt)
     r_nr = {"system": system, "controller": "nr", "T": T, "alpha": alpha, "dt": dt, "rmse": rmse(nr),
             "peak_error": float(np.linalg.norm(nr.error, axis=1).max()),
-            "compute_us_median": timing["median_us"], "compute_us_max": timing["max_us"],
-            "cpu_us_median": timing["cpu_median_us"],
-            "step_us_median": timing["median_us"] - shaping_us, "shaping_us_median": shaping_us,
+            "compute_us_median": step["median_us"] + shaping["median_us"],
+            "compute_us_max": step["max_us"] + shaping["max_us"],
+            "cpu_us_median": step["cpu_median_us"] + shaping["cpu_median_us"],
+            "step_us_median": step["median_us"], "shaping_us_median": shaping["median_us"],
             "rmse_unshaped": rmse(raw), "alpha_unshaped": alpha_raw}
     r_mpc = {"system": system, "controller": "nmpc", "T": T, "alpha": None, "dt": dt, "rmse": rmse(mpc),
              "peak_error": float(np.linalg.norm(mpc.error, axis=1).max()),
