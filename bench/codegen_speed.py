@@ -25,9 +25,9 @@ import time
 import numpy as np
 
 import flatnr
-from flatnr.codegen import generate
-from flatnr.laws import law_from_model
-from flatnr.region import sample_region
+from flatnr.artifacts.codegen import generate
+from flatnr.control.laws import law_from_model
+from flatnr.core.region import sample_region
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -40,7 +40,7 @@ def _points(model, law, n=256, seed=0):
     X = np.array([[pts[s][i] for s in model.x] for i in range(n)])
     U = np.array([[pts[s][i] for s in model.u] for i in range(n)])
     Z = np.array([law.initial_state(x, u) for x, u in zip(X, U)])
-    from flatnr.simulate import output_function
+    from flatnr.core.plant import output_function
     h = output_function(model, law.output_names)
     Y = np.array([np.array(h(x, law.defaults["p"])).ravel() for x in X])
     R = Y + rng.normal(0, 0.1, Y.shape)
@@ -125,7 +125,7 @@ def compare(tmp, name):
 
 
 def verification():
-    from flatnr.verify import verify
+    from flatnr.sim.verify import verify
     model = flatnr.load_model(os.path.join(ROOT, "models", "unicycle.toml"))
     verify(model, duration=60.0)                         # graphs built once
     best = 1e9

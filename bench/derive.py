@@ -13,8 +13,8 @@ import os
 import time
 
 from flatnr import load_model
-from flatnr.certificate import certify_transform
-from flatnr.flatness import derive_transform
+from flatnr.flat.certificate import certify_transform
+from flatnr.flat.derive import derive_transform
 
 
 def main() -> None:

@@ -6,7 +6,7 @@ Runs a sqrt(N) x sqrt(N) grid of (alpha, T) (one initial condition per
 cell, 10 s each at dt = 0.01 s: 1000 controller steps and 4000 RK4 substeps
 per run) and prints the wall time, the runs per second and, measured in the
 same run, the ratio to one-thread execution and to simulating the same
-runs one by one through flatnr.simulate (what a user loop would do).
+runs one by one through flatnr.sim.simulate (what a user loop would do).
 The issue's bar: 10,000 runs in under 60 s on this 2-core machine.
 """
 from __future__ import annotations
@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from flatnr import load_model
-from flatnr.sweep import run_sweep
+from flatnr.analysis.sweep import run_sweep
 
 
 def main() -> None:
@@ -34,10 +34,10 @@ def main() -> None:
     res = run_sweep(model, alphas, horizons, duration=10.0, workers=args.workers)
     full = time.perf_counter() - t0
     # side by side, same machine and moment: per-run cost of the batched evaluation with one thread
-    # and with all, and of simulating the same runs one by one through flatnr.simulate
-    from flatnr.laws import law_from_model
-    from flatnr.simulate import simulate
-    from flatnr.sweep import _nominal, _run_group, initial_conditions
+    # and with all, and of simulating the same runs one by one through flatnr.sim.simulate
+    from flatnr.control.laws import law_from_model
+    from flatnr.sim.simulate import simulate
+    from flatnr.analysis.sweep import _nominal, _run_group, initial_conditions
     law = law_from_model(model, "dnrc", icbf=False)
     x0, u0, ref, rate = _nominal(model, law, 10.0, 0.01)
     ics = initial_conditions(model, np.asarray(x0, float), 1)
@@ -56,7 +56,7 @@ def main() -> None:
     print(f"{res.late.size} runs of 10 s (dt = 0.01 s) in {full:.1f} s: {res.late.size / full:.0f} runs/s "
           f"with {args.workers} threads (bar: under 60 s)")
     print(f"per run: batched {1e3 * batched:.2f} ms, batched one thread {1e3 * single:.2f} ms "
-          f"({single / batched:.2f}x), flatnr.simulate one by one {1e3 * loop:.2f} ms ({loop / batched:.1f}x)")
+          f"({single / batched:.2f}x), flatnr.sim.simulate one by one {1e3 * loop:.2f} ms ({loop / batched:.1f}x)")
     print(f"agreement with the symbolic verdict: {res.agreement:.4f} over {int(res.compared.sum())} cells")
 
 

@@ -2,20 +2,43 @@
 
     model = flatnr.load_model("models/unicycle.toml")     # or flatnr.build_model(...)
     transform = flatnr.derive_transform(model)              # x = phi(flag), u = psi(flag), certified
+
+The package is layered (lowest first): :mod:`flatnr.core` (model, parser,
+numeric plant), :mod:`flatnr.stability` and :mod:`flatnr.flat` and
+:mod:`flatnr.reference`, :mod:`flatnr.control` (the laws), :mod:`flatnr.sim`
+(the sampled loop), :mod:`flatnr.analysis`, :mod:`flatnr.artifacts` and
+:mod:`flatnr.interop`, :mod:`flatnr.studies`, then the CLI. The names below
+are imported on first use, so that ``import flatnr`` (and ``flatnr --help``)
+does not pay for sympy and CasADi.
 """
-__version__ = "0.1.0"
+from __future__ import annotations
 
-from .errors import DerivationTimeout, ExpressionError, FlatnrError, ModelError  # noqa: E402
-from .loader import build_model, load_model, model_from_dict  # noqa: E402
-from .model import Model  # noqa: E402
+from importlib import import_module
+
+from flatnr.core.version import __version__
+
+#: public name -> module that defines it
+_EXPORTS = {
+    "load_model": "flatnr.core.loader", "build_model": "flatnr.core.loader",
+    "model_from_dict": "flatnr.core.loader", "Model": "flatnr.core.model",
+    "Plant": "flatnr.core.plant", "plant_of": "flatnr.core.plant",
+    "FlatnrError": "flatnr.core.errors", "ModelError": "flatnr.core.errors",
+    "ExpressionError": "flatnr.core.errors", "DerivationTimeout": "flatnr.core.errors",
+    "derive_transform": "flatnr.flat.derive", "FlatTransform": "flatnr.flat.transform",
+    "to_flatsys": "flatnr.interop.flatsys",
+}
+
+__all__ = ["__version__", *_EXPORTS]
 
 
-def derive_transform(model, timeout=60.0, **kwargs):
-    """Derive and certify the endogenous transformation (see flatnr.flatness.derive_transform)."""
-    from .flatness import derive_transform as _derive
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'flatnr' has no attribute {name!r}")
+    value = getattr(import_module(module), name)
+    globals()[name] = value
+    return value
 
-    return _derive(model, timeout=timeout, **kwargs)
 
-
-__all__ = ["__version__", "load_model", "build_model", "model_from_dict", "derive_transform", "Model",
-           "FlatnrError", "ModelError", "ExpressionError", "DerivationTimeout"]
+def __dir__():
+    return sorted(__all__)

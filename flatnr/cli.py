@@ -10,8 +10,8 @@ import argparse
 import json
 import sys
 
-from . import __version__
-from .errors import DerivationTimeout, FlatnrError
+from flatnr.core.version import __version__
+from flatnr.core.errors import DerivationTimeout, FlatnrError
 
 
 def _positive(text: str) -> float:
@@ -92,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="circle, lemniscate, lane_change, step, or FILE.csv (t plus one column per output)")
     verify.add_argument("--duration", type=_positive, help="simulated seconds (default 20, or the CSV's length)")
     verify.add_argument("--shape", action="store_true",
-                        help="predictor law on the flat-shaped target with alpha = 1/dt (flatnr.shaping)")
+                        help="predictor law on the flat-shaped target with alpha = 1/dt (flatnr.control.shaping)")
     verify.add_argument("--plot", help="PNG of reference vs output and the inputs")
     verify.add_argument("--format", choices=("text", "json"), default="text")
     verify.add_argument("--force", action="store_true", help="overwrite a plot file flatnr did not generate")
@@ -143,8 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _scenario(args) -> int:
     import os
 
-    from .files import is_ours, write_atomic, write_generated
-    from .scenarios import format_markdown, list_scenarios, run_scenario
+    from flatnr.core.files import is_ours, write_atomic, write_generated
+    from flatnr.studies import format_markdown, list_scenarios, run_scenario
 
     if args.scenario_command == "list" or args.scenario_command is None:
         print("\n".join(list_scenarios()))
@@ -189,7 +189,7 @@ def _scenario(args) -> int:
 def _codegen(args) -> int:
     import os
 
-    from .codegen import generate, generate_all
+    from flatnr.artifacts.codegen import generate, generate_all
 
     if args.all:
         if args.model or args.target or args.law or args.alpha or args.horizon or args.dt:
@@ -209,7 +209,7 @@ def _codegen(args) -> int:
         raise FlatnrError("--check works with --all only")
     if not args.model or not args.target or not args.out:
         raise FlatnrError("give MODEL, --target c|python and --out DIR (or --all)")
-    from .loader import load_model
+    from flatnr.core.loader import load_model
     model = load_model(args.model)
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise FlatnrError(f"{args.out}: exists and is not a folder")
@@ -222,8 +222,8 @@ def _codegen(args) -> int:
 
 
 def _robustness(args) -> int:
-    from .loader import load_model
-    from .robustness import robustness
+    from flatnr.core.loader import load_model
+    from flatnr.sim.robustness import robustness
 
     table = robustness(load_model(args.model), law=args.law, reference=args.reference, duration=args.duration)
     if args.format == "json":
@@ -234,9 +234,9 @@ def _robustness(args) -> int:
 
 
 def _verify(args) -> int:
-    from .files import is_ours, write_atomic
-    from .loader import load_model
-    from .verify import verify
+    from flatnr.core.files import is_ours, write_atomic
+    from flatnr.core.loader import load_model
+    from flatnr.sim.verify import verify
 
     model = load_model(args.model)
     if args.plot:
@@ -248,7 +248,8 @@ def _verify(args) -> int:
     result = verify(model, law=args.law, reference=args.reference, duration=args.duration, alpha=alpha,
                     horizon=args.horizon, dt=args.dt, shape=args.shape)
     if args.plot:
-        write_atomic(args.plot, result.plot_png())
+        from flatnr.artifacts.plots import response_png
+        write_atomic(args.plot, response_png(result.plot_data()))
     if args.format == "json":
         sys.stdout.write(json.dumps(_json_safe(result.to_dict()), indent=2, sort_keys=True) + "\n")
     else:
@@ -257,9 +258,10 @@ def _verify(args) -> int:
 
 
 def _sweep(args) -> int:
-    from .files import is_ours, write_atomic
-    from .loader import load_model
-    from .sweep import parse_range, plot_png, run_sweep
+    from flatnr.core.files import is_ours, write_atomic
+    from flatnr.core.loader import load_model
+    from flatnr.analysis.sweep import parse_range, plot_data, run_sweep
+    from flatnr.artifacts.plots import stability_region_png
 
     model = load_model(args.model)
     alphas, horizons = parse_range(args.alpha, "alpha"), parse_range(args.horizon, "horizon")
@@ -280,7 +282,7 @@ def _sweep(args) -> int:
     if args.out:
         result.save(args.out, force=args.force)
     if args.plot:
-        write_atomic(args.plot, plot_png(result))
+        write_atomic(args.plot, stability_region_png(plot_data(result)))
     summary = result.summary()
     if args.format == "json":
         sys.stdout.write(json.dumps(_json_safe(summary), indent=2, sort_keys=True) + "\n")
@@ -331,14 +333,14 @@ def _json_safe(value):
 
 
 def _report(args) -> int:
-    from .files import write_generated
-    from .loader import load_model
-    from .report import report_data
-    from .report_render import render_report
+    from flatnr.core.files import write_generated
+    from flatnr.core.loader import load_model
+    from flatnr.analysis.report import report_data
+    from flatnr.artifacts.render import render_report
 
     model = load_model(args.model)
     if args.out and not args.force:
-        from .files import is_ours
+        from flatnr.core.files import is_ours
         if not is_ours(args.out):        # fail before the (long) analysis
             raise FlatnrError(f"{args.out}: not generated by flatnr; refusing to overwrite it "
                               "(choose another --out or pass --force)")
@@ -361,7 +363,7 @@ def _proofs(args) -> int:
     import glob
     import os
 
-    from .proofs import stale_proofs, write_proofs
+    from flatnr.artifacts.proofs import stale_proofs, write_proofs
 
     if not os.path.isdir(args.models):
         raise FlatnrError(f"{args.models}: not a folder of model files")
@@ -379,9 +381,9 @@ def _proofs(args) -> int:
 
 
 def _check(args) -> int:
-    from .flatness import derive_transform
-    from .loader import load_model
-    from .summary import format_text, transform_dict
+    from flatnr.flat.derive import derive_transform
+    from flatnr.core.loader import load_model
+    from flatnr.flat.summary import format_text, transform_dict
 
     model = load_model(args.model)
     if args.points < 1:

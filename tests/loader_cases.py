@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from flatnr.errors import ModelError, Problem
-from flatnr.loader import load_model
+from flatnr.core.errors import ModelError, Problem
+from flatnr.core.loader import load_model
 
 # A valid two-state, two-input model; tests edit it by text replacement.
 BASE = '''name = "base"

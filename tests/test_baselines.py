@@ -1,4 +1,4 @@
-"""Baseline controllers (flatnr.baselines, flatnr.nmpc) on the quadrotor and the blimp."""
+"""Baseline controllers (flatnr.control.baselines, flatnr.control.nmpc) on the quadrotor and the blimp."""
 from pathlib import Path
 
 import casadi as ca
@@ -7,13 +7,13 @@ import pytest
 import sympy
 
 import flatnr
-from flatnr.baselines import (
+from flatnr.control.baselines import (
     CascadedPID,
     FeedbackLinearisation,
     NMPCController,
     reference_derivatives,
 )
-from flatnr.closed_loop import (
+from flatnr.sim.closed_loop import (
     Controller,
     LawController,
     compute_us_median,
@@ -21,8 +21,9 @@ from flatnr.closed_loop import (
     rmse,
     run,
 )
-from flatnr.laws import _model_functions, law_from_model
-from flatnr.references import Circle, Step
+from flatnr.control.laws import law_from_model
+from flatnr.core.plant import plant_of
+from flatnr.reference.references import Circle, Step
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
@@ -170,7 +171,7 @@ def test_fbl_decoupling_matrix_is_inverted_exactly(fbl, blimp):
     x = rng.uniform(-0.5, 0.5, model.n)
     r, rd, rdd = rng.normal(size=4), rng.normal(size=4), rng.normal(size=4)
     u = fbl.control(x, r, rd, rdd)
-    xs, us, ps, f, h = _model_functions(model, model.outputs)
+    xs, us, ps, f, h = plant_of(model).graphs(model.outputs)
     yd = ca.jtimes(h, xs, f)                       # free of u: relative degree 2
     derivs = ca.Function("derivs", [xs, us, ps], [h, yd, ca.jtimes(yd, xs, f)])
     y, ydot, yddot = (np.array(v).ravel() for v in derivs(x, u, fbl.params))

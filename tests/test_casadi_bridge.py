@@ -1,4 +1,4 @@
-"""Tests of flatnr.casadi_bridge: sympy -> CasADi translation.
+"""Tests of flatnr.core.casadi_bridge: sympy -> CasADi translation.
 
 Reference values come from ``sympy.lambdify(modules="numpy")`` (or plain
 Python ``math`` where numpy's lambdify cannot compile the expression).
@@ -22,7 +22,7 @@ import sympy as sp
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from flatnr.casadi_bridge import (
+from flatnr.core.casadi_bridge import (
     C_WARNING_PRAGMAS,
     UnboundSymbolError,
     casadi_function,

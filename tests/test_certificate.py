@@ -6,9 +6,9 @@ from dataclasses import replace
 import sympy
 
 from flatnr import load_model
-from flatnr.certificate import certify_transform, prove_zero
-from flatnr.flatness import derive_transform
-from flatnr.jets import jet
+from flatnr.flat.certificate import certify_transform, prove_zero
+from flatnr.flat.derive import derive_transform
+from flatnr.core.jets import jet
 
 
 def test_prove_zero_identities():

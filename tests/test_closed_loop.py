@@ -1,11 +1,11 @@
-"""The generic sampled-data closed loop (flatnr.closed_loop)."""
+"""The generic sampled-data closed loop (flatnr.sim.closed_loop)."""
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import flatnr
-from flatnr.closed_loop import (
+from flatnr.sim.closed_loop import (
     PLANT_SUBSTEPS,
     ClosedLoopRun,
     Controller,
@@ -17,10 +17,10 @@ from flatnr.closed_loop import (
     rmse_per_output,
     run,
 )
-from flatnr.laws import law_from_model
-from flatnr.local import reference_start
-from flatnr.references import Circle, make_reference
-from flatnr.simulate import simulate
+from flatnr.control.laws import law_from_model
+from flatnr.core.plant import reference_start
+from flatnr.reference.references import Circle, make_reference
+from flatnr.sim.simulate import simulate
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 

@@ -18,10 +18,10 @@ import pytest
 from conftest import time_limit
 
 import flatnr
-from flatnr.codegen import example_point, generate, generate_all, render, render_all
-from flatnr.errors import FlatnrError
-from flatnr.laws import law_from_model
-from flatnr.region import sample_region
+from flatnr.artifacts.codegen import example_point, generate, generate_all, render, render_all
+from flatnr.core.errors import FlatnrError
+from flatnr.control.laws import law_from_model
+from flatnr.core.region import sample_region
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
@@ -192,7 +192,7 @@ def _equivalence(g, n: int, seed: int = 0):
     U = np.array([pts[s] for s in model.u]).T
     d = law.defaults
     Z = np.array(law.init.map(n)(X.T, U.T, d["p"])).T
-    from flatnr.simulate import output_function
+    from flatnr.core.plant import output_function
     Y = np.array(output_function(model, law.output_names).map(n)(X.T, d["p"])).T
     R = Y + rng.normal(scale=0.1, size=Y.shape) * (1 + np.abs(Y))
     if law.kind == "predictor_ff":
@@ -417,7 +417,7 @@ def test_regeneration_is_byte_identical(name, generated, tmp_path):
 
 def test_regeneration_in_another_process_is_byte_identical(generated, tmp_path):
     g = generated("unicycle")
-    code = (f"import flatnr; from flatnr.codegen import generate; "
+    code = (f"import flatnr; from flatnr.artifacts.codegen import generate; "
             f"generate(flatnr.load_model({str(MODELS / 'unicycle.toml')!r}), 'c', {str(tmp_path)!r})")
     env = {**os.environ, "PYTHONHASHSEED": "12345"}
     subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=tmp_path, timeout=time_limit(30))

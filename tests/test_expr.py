@@ -1,4 +1,4 @@
-"""Tests of the expression parser (flatnr.expr)."""
+"""Tests of the expression parser (flatnr.core.expr)."""
 from __future__ import annotations
 
 import functools
@@ -14,12 +14,12 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from conftest import time_limit
-from flatnr.errors import ExpressionError
-from flatnr.expr import FUNCTIONS, RESERVED_NAMES, parse_condition, parse_expression
+from flatnr.core.errors import ExpressionError
+from flatnr.core.expr import FUNCTIONS, RESERVED_NAMES, parse_condition, parse_expression
 
 NAMES = ["x", "y", "z", "theta", "v", "m", "g", "M", "L", "px_d2"]
 SYMS = {n: sympy.Symbol(n) for n in NAMES}  # no assumptions: the slow case for sympy's evaluation
-REAL_SYMS = {n: sympy.Symbol(n, real=True) for n in NAMES}  # what flatnr.model.make_symbol creates
+REAL_SYMS = {n: sympy.Symbol(n, real=True) for n in NAMES}  # what flatnr.core.model.make_symbol creates
 x, y, z, theta, v, m, g, M, L = (SYMS[n] for n in NAMES[:9])
 R = sympy.Rational
 

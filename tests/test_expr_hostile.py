@@ -1,4 +1,4 @@
-"""Hostile input to the expression parser (flatnr.expr): injection attempts, huge numbers,
+"""Hostile input to the expression parser (flatnr.core.expr): injection attempts, huge numbers,
 deep nesting, and expressions on which sympy's own evaluation explodes."""
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import pytest
 import sympy
 
 from conftest import time_limit
-from flatnr.errors import ExpressionError
-from flatnr.expr import parse_condition, parse_expression
+from flatnr.core.errors import ExpressionError
+from flatnr.core.expr import parse_condition, parse_expression
 
 NAMES = ["x", "y", "z", "theta", "v", "m", "g", "M", "L", "px_d2"]
 SYMS = {n: sympy.Symbol(n) for n in NAMES}
@@ -243,9 +243,9 @@ def test_source_calls_no_eval():
     import io
     import tokenize
 
-    import flatnr.expr
+    import flatnr.core.expr
 
-    tokens = [t for t in tokenize.generate_tokens(io.StringIO(inspect.getsource(flatnr.expr)).readline)
+    tokens = [t for t in tokenize.generate_tokens(io.StringIO(inspect.getsource(flatnr.core.expr)).readline)
               if t.type in (tokenize.NAME, tokenize.OP)]
     banned = {"eval", "exec", "compile", "sympify", "parse_expr", "__import__", "S"}
     calls = [(tokens[i - 2].string if i >= 2 else "", t.string) for i, t in enumerate(tokens[:-1])

@@ -5,8 +5,8 @@ import pytest
 import sympy
 
 from flatnr import build_model, load_model
-from flatnr.flatness import derive_transform
-from flatnr.jets import jet
+from flatnr.flat.derive import derive_transform
+from flatnr.core.jets import jet
 
 
 def _derive(name, **kw):
@@ -84,7 +84,7 @@ def test_quadrotor_hand_forms():
 
 
 def test_quadrotor_orders_and_extension_from_the_rank_test():
-    from flatnr.structure import analyse_structure
+    from flatnr.flat.structure import analyse_structure
     s = analyse_structure(load_model("models/quadrotor.toml"))
     assert s.flat and s.orders == (3, 3, 3, 1) and s.state_orders == (2, 2, 2, 0)
 
@@ -120,6 +120,6 @@ def test_nonlinear_model_without_flat_outputs_is_reported():
 
 
 def test_timeout_is_reported():
-    from flatnr.errors import DerivationTimeout
+    from flatnr.core.errors import DerivationTimeout
     with pytest.raises(DerivationTimeout):
         _derive("quadrotor", timeout=0.2)

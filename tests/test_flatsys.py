@@ -1,4 +1,4 @@
-"""Export of flat models as python-control FlatSystems (flatnr.flatsys)."""
+"""Export of flat models as python-control FlatSystems (flatnr.interop.flatsys)."""
 from __future__ import annotations
 
 import warnings
@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from flatnr.errors import FlatnrError
-from flatnr.flatness import derive_transform
-from flatnr.flatsys import to_flatsys
-from flatnr.loader import load_model
-from flatnr.numeric_reverse import NumericReverse
+from flatnr.core.errors import FlatnrError
+from flatnr.flat.derive import derive_transform
+from flatnr.interop.flatsys import to_flatsys
+from flatnr.core.loader import load_model
+from flatnr.flat.numeric_reverse import NumericReverse
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
@@ -194,7 +194,7 @@ def test_bad_shapes_raise(derived):
 
 def test_model_method_and_mismatched_transform(derived):
     model = load_model(MODELS / "double_integrator.toml")
-    sys = model.to_flatsys()
+    sys = to_flatsys(model)
     np.testing.assert_allclose(sys.dynamics(0.0, [1.0, 2.0], [3.0]), [2.0, 3.0])
     with pytest.raises(ValueError, match="derived for model 'unicycle'"):
         to_flatsys(model, transform=derived["unicycle"][1])

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import sympy
 
-from flatnr.jets import derivative_map, jet, split_jet, total_derivative
+from flatnr.core.jets import derivative_map, jet, split_jet, total_derivative
 
 
 def test_names_round_trip():

@@ -1,4 +1,4 @@
-"""EDMD (Koopman) predictor and the data-driven NR law built on it (flatnr.koopman).
+"""EDMD (Koopman) predictor and the data-driven NR law built on it (flatnr.control.koopman).
 
 Figures measured when these tests were written (seed 0, 2000 snapshots, default
 dt_data = T/4, alpha and T from the model files; tracking after the first 2 s):
@@ -17,19 +17,19 @@ import sympy
 from scipy.linalg import expm
 
 import flatnr
-from flatnr.koopman import (
+from flatnr.control.koopman import (
     angle_states,
     dictionary_exprs,
     fit_edmd,
     koopman_law,
     koopman_predictor,
 )
-from flatnr.laws import STEP_INPUTS, linearised_law, predictor_function, predictor_law
-from flatnr.model import Output
-from flatnr.references import ramp_time
-from flatnr.simulate import simulate
+from flatnr.control.laws import STEP_INPUTS, linearised_law, predictor_function, predictor_law
+from flatnr.core.model import Output
+from flatnr.reference.references import ramp_time
+from flatnr.sim.simulate import simulate
 
-#: the crane is fitted near the hanging load (see flatnr.koopman: dg/du is an average over the data)
+#: the crane is fitted near the hanging load (see flatnr.control.koopman: dg/du is an average over the data)
 CRANE_REGION = ["abs(theta) < 0.05", "abs(omega) < 0.1", "abs(vl) < 0.3", "abs(vc) < 0.5", "l > 2", "l < 4"]
 #: the differential drive near the forward heading and speeds of the reference
 DRIVE_REGION = ["abs(theta) < 0.6", "wl > 0", "wr > 0", "wl < 10", "wr < 10"]

@@ -4,9 +4,10 @@ import pytest
 import sympy
 
 import flatnr
-from flatnr.laws import (flat_law, law_from_model, linearised_law, memoryless_law, predictor_function,
+from flatnr.control.laws import (flat_law, law_from_model, linearised_law, memoryless_law, predictor_function,
                          predictor_law, with_icbf)
-from flatnr.simulate import plant_step, simulate
+from flatnr.core.plant import plant_step
+from flatnr.sim.simulate import simulate
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +23,7 @@ def double_integrator():
 
 
 def _points(model, n=20, seed=0):
-    from flatnr.region import sample_region
+    from flatnr.core.region import sample_region
     pts = sample_region(model, n, np.random.default_rng(seed))
     return [(np.array([pts[s][i] for s in model.x]), np.array([pts[s][i] for s in model.u])) for i in range(n)]
 

@@ -8,8 +8,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from flatnr import build_model
-from flatnr.flatness import derive_transform
-from flatnr.linear_flat import controllability_indices
+from flatnr.flat.derive import derive_transform
+from flatnr.flat.linear_flat import controllability_indices
 
 
 def test_indices_of_two_chains():
@@ -59,8 +59,8 @@ def test_random_controllable_systems_whole_pipeline(tmp_path_factory, n, m, seed
     """Flat output derived, certificate holds, and the generated controller agrees with the law."""
     import importlib.util
 
-    from flatnr.codegen import generate
-    from flatnr.laws import flat_law
+    from flatnr.artifacts.codegen import generate
+    from flatnr.control.laws import flat_law
 
     m = min(m, n)
     rng = np.random.default_rng(seed)

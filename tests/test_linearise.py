@@ -2,10 +2,10 @@
 import numpy as np
 
 import flatnr
-from flatnr.laws import flat_law
-from flatnr.linearise import linearised_model
-from flatnr.local import _linearisation
-from flatnr.simulate import simulate
+from flatnr.control.laws import flat_law
+from flatnr.core.linearise import linearised_model
+from flatnr.core.plant import linearisation
+from flatnr.sim.simulate import simulate
 
 
 def test_matrices_match_and_the_linearisation_is_flat():
@@ -13,7 +13,7 @@ def test_matrices_match_and_the_linearisation_is_flat():
     lm = linearised_model(m, np.zeros(4), np.zeros(1))
     assert lm.is_linear() and lm.state_names == m.state_names
     p = np.array([q.value for q in m.parameters])
-    A, B, _ = _linearisation(m, np.zeros(4), np.zeros(1), p)
+    A, B, _ = linearisation(m, np.zeros(4), np.zeros(1), p)
     A2, B2 = (np.array(M, float) for M in lm.linear_matrices())
     assert np.allclose(A, A2, atol=1e-12) and np.allclose(B, B2, atol=1e-12)
     t = flatnr.derive_transform(lm)

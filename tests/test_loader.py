@@ -1,4 +1,4 @@
-"""Tests of flatnr.loader, one validation rule at a time (DESIGN.md section 3): the key of
+"""Tests of flatnr.core.loader, one validation rule at a time (DESIGN.md section 3): the key of
 the problem and a fragment of its message. Validation never runs the flatness derivation."""
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ from conftest import time_limit
 import time
 import pytest
 import sympy
-from flatnr.loader import load_model
-from flatnr.model import Model
+from flatnr.core.loader import load_model
+from flatnr.core.model import Model
 
 from loader_cases import BASE, check, drop_section, only, problems_of, sub, write
 

@@ -1,4 +1,4 @@
-"""Tests of flatnr.loader on whole files: all problems at once, line numbers, file-level
+"""Tests of flatnr.core.loader on whole files: all problems at once, line numbers, file-level
 errors, hostile input, and the Python builder."""
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import time
 from pathlib import Path
 import pytest
 import sympy
-from flatnr.errors import ModelError
-from flatnr.loader import MAX_FILE_BYTES, build_model, key_lines, load_model, model_from_dict
+from flatnr.core.errors import ModelError
+from flatnr.core.loader import MAX_FILE_BYTES, build_model, key_lines, load_model, model_from_dict
 
 from loader_cases import BASE, bare, line_of, only, problems_of, sub, write
 

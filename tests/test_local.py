@@ -3,9 +3,10 @@ import numpy as np
 import pytest
 
 import flatnr
-from flatnr.laws import law_from_model
-from flatnr.local import find_equilibrium, flat_prediction, local_stability
-from flatnr.nrpoly import analyse_channel
+from flatnr.control.laws import law_from_model
+from flatnr.analysis.local import flat_prediction, local_stability
+from flatnr.core.plant import find_equilibrium
+from flatnr.stability.nrpoly import analyse_channel
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +26,7 @@ def test_equilibria():
 def test_flat_prediction_is_the_channel_polynomial():
     roots = flat_prediction([3], [7.0], 0.4, "dnrc")
     import sympy
-    from flatnr.nrpoly import T, alpha, s
+    from flatnr.stability.nrpoly import T, alpha, s
     poly = analyse_channel(3).dnrc_poly.subs({alpha: 7, T: sympy.Rational(2, 5)})
     assert len(roots) == 4
     for z in roots:

@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 import flatnr
-from flatnr.laws import predictor_law
-from flatnr.lyapunov import _symbolic_check, error_bound, lyapunov_certificate
-from flatnr.simulate import simulate
+from flatnr.control.laws import predictor_law
+from flatnr.analysis.lyapunov import _symbolic_check, error_bound, lyapunov_certificate
+from flatnr.sim.simulate import simulate
 
 
 @pytest.mark.parametrize("name", ["unicycle", "pvtol", "cart_pole"])

@@ -1,7 +1,7 @@
-"""Tests of flatnr.model: the immutable Model and its derived views.
+"""Tests of flatnr.core.model: the immutable Model and its derived views.
 
 Models come from the bundled files in ``models/`` and from the Python builder
-:func:`flatnr.loader.build_model`; no flatness derivation is run here.
+:func:`flatnr.core.loader.build_model`; no flatness derivation is run here.
 """
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 import sympy
 
-from flatnr.loader import build_model, load_model
-from flatnr.model import ControllerConfig, Model, Output, PredictorConfig
+from flatnr.core.loader import build_model, load_model
+from flatnr.core.model import ControllerConfig, Model, Output, PredictorConfig
 
 MODELS = Path(__file__).resolve().parent.parent / "models"
 BUNDLED = sorted(p.stem for p in MODELS.glob("*.toml"))

@@ -1,10 +1,10 @@
-"""Names a model may declare (flatnr.names)."""
+"""Names a model may declare (flatnr.core.names)."""
 from __future__ import annotations
 
 import pytest
 
-from flatnr.expr import RESERVED_NAMES
-from flatnr.names import identifier_problem
+from flatnr.core.expr import RESERVED_NAMES
+from flatnr.core.names import identifier_problem
 
 
 # ---------------------------------------------------------------- identifier_problem

@@ -12,11 +12,11 @@ from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from flatnr.nrpoly import (T, alpha, analyse_channel, analyse_coupled, beta, clear_caches,
+from flatnr.stability.nrpoly import (T, alpha, analyse_channel, analyse_coupled, beta, clear_caches,
                            dnrc_char_poly, dnrc_scaled_poly, integrator_chain,
                            linear_nr_loop, nr_p0_poly, nr_q_poly, per_order_results, s,
                            set_intervals, sigma, snrc_char_poly)
-from flatnr.routh import is_hurwitz
+from flatnr.stability.routh import is_hurwitz
 
 
 @pytest.fixture(scope="module")

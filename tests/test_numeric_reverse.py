@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 
 from flatnr import load_model
-from flatnr.flatness import derive_transform
-from flatnr.numeric_reverse import NumericReverse
+from flatnr.flat.derive import derive_transform
+from flatnr.flat.numeric_reverse import NumericReverse
 
 
 def test_branch_is_chosen_by_the_operating_region():

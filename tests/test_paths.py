@@ -3,8 +3,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from flatnr.paths import MAX_ORDER, path, ramp_path_time
-from flatnr.references import ramp_time
+from flatnr.reference.paths import MAX_ORDER, path, ramp_path_time
+from flatnr.reference.references import ramp_time
 
 
 def test_sinusoid_derivatives_are_exact():

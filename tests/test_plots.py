@@ -1,4 +1,4 @@
-"""Tests for flatnr.plots: deterministic PNG figures from plain lists."""
+"""Tests for flatnr.artifacts.plots: deterministic PNG figures from plain lists."""
 import ast
 import base64
 import inspect
@@ -8,7 +8,7 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from flatnr import plots
+from flatnr.artifacts import plots
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 T = 0.2

@@ -8,8 +8,8 @@ import pytest
 import sympy
 
 from flatnr.cli import main
-from flatnr.errors import FlatnrError
-from flatnr.proofs import render, stale_proofs, write_proofs
+from flatnr.core.errors import FlatnrError
+from flatnr.artifacts.proofs import render, stale_proofs, write_proofs
 
 MODELS = ["models/unicycle.toml", "models/cart_pole.toml"]
 

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 import flatnr
-from flatnr.errors import FlatnrError, ModelError
-from flatnr.laws import law_from_model
-from flatnr.references import (
+from flatnr.core.errors import FlatnrError, ModelError
+from flatnr.control.laws import law_from_model
+from flatnr.reference.references import (
     DEFAULT_SPEED,
     LANE_WIDTH,
     PERIOD,
@@ -219,7 +219,7 @@ def test_csv_reports_every_problem(tmp_path):
 @pytest.mark.parametrize("moving", [False, True])
 def test_as_path_has_the_references_value_and_rate(kind, names, moving):
     """One pattern gives value() and as_path(); the hand-written rate() must equal the path's AD rate."""
-    from flatnr.references import BUILDERS
+    from flatnr.reference.references import BUILDERS
     y0 = np.arange(1.0, len(names) + 1)
     y0dot = np.linspace(0.7, -0.4, len(names)) if moving else np.zeros(len(names))
     ref = BUILDERS[kind](names, y0, y0dot)
@@ -231,8 +231,8 @@ def test_as_path_has_the_references_value_and_rate(kind, names, moving):
 
 
 def test_a_table_has_no_path(tmp_path):
-    from flatnr.errors import FlatnrError
-    from flatnr.references import from_csv
+    from flatnr.core.errors import FlatnrError
+    from flatnr.reference.references import from_csv
     f = tmp_path / "r.csv"
     f.write_text("t,a\n0,0\n1,1\n2,0\n")
     with pytest.raises(FlatnrError, match="analytic reference"):

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from flatnr import build_model, load_model
-from flatnr.errors import ModelError
-from flatnr.region import region_box, sample_region
+from flatnr.core.errors import ModelError
+from flatnr.core.region import region_box, sample_region
 
 
 def test_samples_respect_bounds_and_inequalities():

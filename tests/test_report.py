@@ -6,7 +6,7 @@ import pytest
 
 import flatnr
 from flatnr.cli import main
-from flatnr.report import ReportError, report_data
+from flatnr.analysis.report import ReportError, report_data
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Tests for flatnr.report_render: Markdown, self-contained HTML and LaTeX stability reports."""
+"""Tests for flatnr.artifacts.render: Markdown, self-contained HTML and LaTeX stability reports."""
 import copy
 import re
 import shutil
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from flatnr import __version__
-from flatnr.report_render import FORMATS, _tex_escape, render_report
+from flatnr.artifacts.render import FORMATS, _tex_escape, render_report
 
 T, ALPHA = 0.2, 20.0
 

@@ -3,7 +3,7 @@ import json
 
 import flatnr
 from flatnr.cli import main
-from flatnr.robustness import robustness
+from flatnr.sim.robustness import robustness
 
 
 def test_pvtol_table():

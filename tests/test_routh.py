@@ -10,8 +10,8 @@ import sympy as sp
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from flatnr.nrpoly import condition_set, set_intervals, upper_threshold
-from flatnr.routh import (EPS, hurwitz_conditions, is_hurwitz, positivity_conditions,
+from flatnr.stability.nrpoly import condition_set, set_intervals, upper_threshold
+from flatnr.stability.routh import (EPS, hurwitz_conditions, is_hurwitz, positivity_conditions,
                           routh_table)
 
 s = sp.Symbol("s")

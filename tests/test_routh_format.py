@@ -3,9 +3,9 @@ from __future__ import annotations
 
 import sympy as sp
 
-from flatnr.nrpoly import analyse_channel, beta, s, sigma
-from flatnr.routh import routh_table
-from flatnr.routh_format import condition_latex, poly_latex, routh_latex, routh_rows
+from flatnr.stability.nrpoly import analyse_channel, beta, s, sigma
+from flatnr.stability.routh import routh_table
+from flatnr.stability.routh_format import condition_latex, poly_latex, routh_latex, routh_rows
 
 
 def _body(latex: str) -> list[str]:

@@ -4,7 +4,7 @@ import time
 import pytest
 
 from flatnr.cli import main
-from flatnr.scenarios import format_markdown, list_scenarios, run_scenario
+from flatnr.studies import format_markdown, list_scenarios, run_scenario
 
 REQUIRED = {"rmse", "peak_error", "compute_us_median"}
 

@@ -4,13 +4,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from flatnr.closed_loop import LawController, rmse, run
-from flatnr.errors import FlatnrError
-from flatnr.flatness import derive_transform
-from flatnr.laws import law_from_model
-from flatnr.loader import load_model
-from flatnr.paths import path, ramp_path_time
-from flatnr.shaping import ShapedController, shaped_reference
+from flatnr.sim.closed_loop import LawController, rmse, run
+from flatnr.core.errors import FlatnrError
+from flatnr.flat.derive import derive_transform
+from flatnr.control.laws import law_from_model
+from flatnr.core.loader import load_model
+from flatnr.reference.paths import path, ramp_path_time
+from flatnr.control.shaping import ShapedController, shaped_reference
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +39,7 @@ def _f(model):
     x = ca.SX.sym("x", model.n)
     u = ca.SX.sym("u", model.m)
     p = [q.value for q in model.parameters]
-    from flatnr.casadi_bridge import to_casadi
+    from flatnr.core.casadi_bridge import to_casadi
     b = {**{s: x[i] for i, s in enumerate(model.x)}, **{s: u[i] for i, s in enumerate(model.u)},
          **{q.symbol: ca.SX(v) for q, v in zip(model.parameters, p)}}
     return ca.Function("f", [x, u], [ca.vertcat(*to_casadi(list(model.dynamics), b))])

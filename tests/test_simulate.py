@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 import flatnr
-from flatnr.laws import law_from_model, predictor_law
-from flatnr.simulate import simulate
+from flatnr.control.laws import law_from_model, predictor_law
+from flatnr.sim.simulate import simulate
 
 
 @pytest.fixture(scope="module")

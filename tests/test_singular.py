@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from flatnr import load_model
-from flatnr.flatness import derive_transform
+from flatnr.flat.derive import derive_transform
 
 
 def _singular(name):

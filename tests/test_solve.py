@@ -4,7 +4,7 @@ from __future__ import annotations
 import sympy
 
 from flatnr import build_model
-from flatnr.flatness import derive_transform
+from flatnr.flat.derive import derive_transform
 
 
 def test_pair_with_negative_factor_picks_the_right_branch():
@@ -44,7 +44,7 @@ def test_univariate_inverse_chooses_the_branch_of_the_region():
 
 def test_linear_solve_divides_only_by_the_determinant():
     """A rotation is regular everywhere; LU would divide by its (0, 0) entry sin(phi), zero at phi = 0."""
-    from flatnr.solve import _solve_linear
+    from flatnr.flat.solve import _solve_linear
     phi, b1, b2 = sympy.symbols("phi b1 b2")
     A = sympy.Matrix([[sympy.sin(phi), sympy.cos(phi)], [-sympy.cos(phi), sympy.sin(phi)]])
     b = sympy.Matrix([b1, b2])

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from flatnr import build_model, load_model
-from flatnr.structure import analyse_structure
+from flatnr.flat.structure import analyse_structure
 
 
 def test_orders_of_the_bundled_flat_models():

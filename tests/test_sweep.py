@@ -4,8 +4,9 @@ import pytest
 
 import flatnr
 from flatnr.cli import main
-from flatnr.errors import FlatnrError
-from flatnr.sweep import parse_range, plot_png, run_sweep
+from flatnr.core.errors import FlatnrError
+from flatnr.analysis.sweep import parse_range, plot_data, run_sweep
+from flatnr.artifacts.plots import stability_region_png
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +43,7 @@ def test_initial_conditions_and_files(unicycle, tmp_path):
     r.save(str(tmp_path / "s.csv"))
     rows = np.genfromtxt(tmp_path / "s.csv", delimiter=",", names=True, comments="#", dtype=None, encoding="utf-8")
     assert len(rows) == 8
-    assert plot_png(r, chosen=(20.0, 0.2)).startswith(b"\x89PNG")
+    assert stability_region_png(plot_data(r, chosen=(20.0, 0.2))).startswith(b"\x89PNG")
 
 
 def test_dask_executor_matches_local(unicycle):

@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from flatnr.errors import DerivationTimeout
-from flatnr.timeout import attempt, time_limit
+from flatnr.core.errors import DerivationTimeout
+from flatnr.core.timeout import attempt, time_limit
 
 
 def _spin(seconds):

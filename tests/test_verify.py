@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 import flatnr
-from flatnr.errors import FlatnrError, ModelError
-from flatnr.laws import law_from_model, with_icbf
-from flatnr.references import Step, circle
-from flatnr.simulate import Simulation
-from flatnr.verify import _metrics, _verdict, verify
+from flatnr.core.errors import FlatnrError, ModelError
+from flatnr.artifacts.plots import response_png
+from flatnr.control.laws import law_from_model, with_icbf
+from flatnr.reference.references import Step, circle
+from flatnr.sim.simulate import Simulation
+from flatnr.sim.verify import _metrics, _verdict, verify
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +123,7 @@ def test_reports_json_text_and_plot(unicycle):
     assert "series" not in v.to_dict()
     out = v.format_text()
     assert "verify unicycle: dnrc law" in out and "verdict: CONVERGED" in out and "px" in out and "omega" in out and "rk4" in out
-    png = v.plot_png()
+    png = response_png(v.plot_data())
     assert png.startswith(b"\x89PNG")
 
 

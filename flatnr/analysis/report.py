@@ -1,0 +1,356 @@
+"""The stability report of one model under one NR law: a plain dict.
+
+    report_data(model, law=..., alpha=..., horizon=..., dt=...) -> dict
+
+The dict is JSON-serialisable (the ``--format json`` output) and is what the
+jinja2 templates render (:mod:`flatnr.artifacts.render`).  What the verdict
+rests on:
+
+* ``dnrc`` / ``snrc`` on a flat model: the exact per-channel conditions
+  (:mod:`flatnr.stability.nrpoly`, ``beta_i = alpha_i T`` tested against the exact stable
+  set), and the sampled nonlinear loop linearised at an equilibrium or along
+  a reference (:mod:`flatnr.analysis.local`), which also catches a too large ``dt``;
+* ``predictor`` / ``predictor_ff``: for a linear plant the exact
+  ``Phi_alpha`` of :func:`flatnr.stability.nrpoly.linear_nr_loop` (Routh-Hurwitz at the
+  chosen ``alpha``, ``T``) and the sampled loop; for a nonlinear plant the
+  sampled loop linearised (:mod:`flatnr.analysis.local`).
+"""
+from __future__ import annotations
+
+
+import numpy as np
+import sympy
+
+from flatnr.core.version import __version__
+from flatnr.core.errors import ModelError, Problem
+from flatnr.flat.derive import FlatTransform, derive_transform
+from flatnr.control.laws import LAWS, law_from_model
+from flatnr.core.plant import linearisation, output_function, parameter_vector, plant_step
+from flatnr.analysis.local import (flat_prediction, local_stability, phi_eigenvalues, predictor_gains,
+                    predictor_prediction)
+from flatnr.core.loader import exact_number
+from flatnr.analysis.lyapunov import error_bound, lyapunov_certificate
+from flatnr.core.model import Model
+from flatnr.stability.nrpoly import alpha as ALPHA, analyse_channel, linear_nr_loop, set_intervals
+from flatnr.stability.routh import is_hurwitz
+from flatnr.stability.routh_format import routh_latex
+from flatnr.sim.simulate import simulate
+from flatnr.core.timeout import attempt
+
+__all__ = ["report_data", "ReportError"]
+
+#: time allowed for the exact Phi_alpha of a linearisation (a non-nilpotent A can make it slow)
+LINEARISED_SECONDS = 10.0
+
+REPORT_LAWS = ("dnrc", "snrc", "predictor", "predictor_ff")
+
+
+class ReportError(ModelError):
+    """A request the model cannot serve (e.g. a flat law on a non-flat model)."""
+
+
+def _in_set(st: sympy.Set, value: float) -> bool:
+    b = exact_number(value)
+    return any(bool(iv.contains(b)) for iv in set_intervals(st))
+
+
+def _channel_data(c, alpha: float, horizon: float, law: str) -> dict:
+    ch = analyse_channel(c.order)
+    beta = alpha * horizon
+    if law == "dnrc":
+        stable = _in_set(ch.stable_set, beta)
+    elif law == "snrc":
+        stable = ch.snrc_hurwitz
+    else:
+        stable = None
+    thr = ch.beta_threshold_exact
+    return {
+        "output": c.name, "order": c.order, "definition_latex": sympy.latex(c.output.expr),
+        "alpha": alpha, "beta": beta, "stable": stable,
+        "snrc": {"char_poly": str(ch.snrc_poly), "char_poly_latex": sympy.latex(ch.snrc_poly),
+                 "hurwitz": ch.snrc_hurwitz, "routh_latex": routh_latex(ch.snrc_routh, "sigma")},
+        "dnrc": {"char_poly": str(ch.dnrc_poly), "char_poly_latex": sympy.latex(ch.dnrc_poly),
+                 "conditions": [str(x) for x in ch.conditions],
+                 "conditions_latex": [sympy.latex(x) for x in ch.conditions],
+                 "beta_threshold": ch.beta_threshold, "beta_threshold_exact": None if thr is None else str(thr),
+                 "beta_threshold_latex": None if thr is None else sympy.latex(thr),
+                 "stable_set_latex": sympy.latex(ch.stable_set), "alpha_stable": ch.alpha_stable,
+                 "Q_latex": sympy.latex(ch.Q), "P0_latex": sympy.latex(ch.P0),
+                 "routh_latex": routh_latex(ch.routh, "sigma")},
+    }
+
+
+def _exact_matrix(M) -> sympy.Matrix:
+    """Floats made exact (9.81 -> 981/100); round-off below 1e-12 becomes 0."""
+    return sympy.Matrix(np.where(np.abs(np.asarray(M, float)) < 1e-12, 0.0, np.asarray(M, float))).applyfunc(
+        lambda v: sympy.nsimplify(v, rational=True))
+
+
+def _linear_loop_data(model: Model, alphas, horizon: float, point=None) -> dict | None:
+    """Exact ``Phi_alpha`` of a linear plant, or of a nonlinear one linearised at ``point``.
+
+    The linearisation's matrices are made exact; a plant whose ``A`` is not
+    nilpotent may make the exact exponential slow, so that case is tried
+    under :data:`LINEARISED_SECONDS` and skipped (with a note) when it
+    does not finish.
+    """
+    if model.is_linear():
+        A, B = model.linear_matrices()
+        vals = model.parameter_values
+        C = sympy.Matrix([[sympy.diff(o.expr, x) for x in model.x] for o in model.outputs])
+        A, B, C = (M.subs(vals) for M in (A, B, C))
+        source = "The plant is linear: exact matrices."
+    elif point is not None:
+        A, B, C = (_exact_matrix(M) for M in linearisation(model, point[0], point[1]))
+        if not (A ** A.shape[0]).is_zero_matrix:
+            return None          # e^{AT} of a non-nilpotent A: transcendental and slow; the local analysis covers it
+        where = ", ".join(f"{n} = {v:g}" for n, v in zip(model.state_names + model.input_names,
+                                                          np.concatenate(point)))
+        source = f"The plant linearised at {where} (matrices made exact from their floating-point values)."
+    else:
+        return None
+    try:
+        loop = attempt(LINEARISED_SECONDS, linear_nr_loop, A, B, C, exact_number(horizon))
+    except ValueError as exc:
+        return {"error": str(exc), "stable": False, "source": source}
+    if loop is None:
+        return None
+    if len(set(alphas)) == 1:
+        p = sympy.Poly(loop.char_poly.subs(ALPHA, exact_number(alphas[0])), loop.s)
+        stable = bool(is_hurwitz(p))
+    else:
+        eig = predictor_prediction(np.array(A, float), np.array(B, float), np.array(C, float),
+                                   np.array(alphas), horizon, False)
+        stable = bool(np.max(eig.real) < 0)
+    thr = loop.alpha_threshold_exact
+    return {"source": source, "phi_latex": sympy.latex(loop.Phi), "char_poly_latex": sympy.latex(loop.char_poly),
+            "Q_latex": None if loop.Q is None else sympy.latex(loop.Q), "P0_latex": sympy.latex(loop.P0),
+            "alpha_stable": loop.alpha_stable, "alpha_threshold": loop.alpha_threshold,
+            "alpha_threshold_latex": None if thr is None else sympy.latex(thr),
+            "conditions_latex": [sympy.latex(c) for c in (loop.alpha_conditions or ())], "stable": stable}
+
+
+def _local_data(ls) -> dict:
+    pair = lambda z: [float(np.real(z)), float(np.imag(z))]   # noqa: E731
+    order = lambda arr: sorted(arr, key=lambda z: (round(float(np.real(z)), 9), float(np.imag(z))))  # noqa: E731
+    return {"kind": ls.kind, "description": ls.description, "point": [[n, v] for n, v in ls.point],
+            "eigenvalues": [pair(z) for z in order(ls.eigenvalues)],
+            "predicted": None if ls.predicted is None else [pair(z) for z in order(ls.predicted)],
+            "predicted_label": ls.predicted_label, "max_mismatch": ls.max_mismatch,
+            "spectral_radius": ls.spectral_radius, "dead_modes": ls.dead_modes, "stable": ls.stable}
+
+
+def _root_locus(law: str, t: FlatTransform | None, model, alphas, horizon, point) -> dict | None:
+    grid = np.logspace(-1, 3, 80) * (alphas[0] / 20.0)
+    roots, chosen = [], None
+    if law == "dnrc":
+        orders = t.orders
+        scale = [a / alphas[0] for a in alphas]
+        roots = [flat_prediction(orders, [g * s for s in scale], horizon, "dnrc") for g in grid]
+        chosen = flat_prediction(orders, alphas, horizon, "dnrc")
+    elif law in ("predictor", "predictor_ff") and point is not None:
+        A, B, C = linearisation(model, point[0], point[1])
+        scale = [a / alphas[0] for a in alphas]
+        K, J = predictor_gains(A, B, C, horizon)
+        try:
+            roots = [phi_eigenvalues(A, B, K, J, np.array([g * s for s in scale]), law == "predictor_ff")
+                     for g in grid]
+            chosen = predictor_prediction(A, B, C, np.array(alphas), horizon, law == "predictor_ff")
+        except np.linalg.LinAlgError:
+            return None
+    else:
+        return None
+    pair = lambda arr: [[float(z.real), float(z.imag)] for z in np.asarray(arr, complex)]  # noqa: E731
+    return {"horizon": horizon, "alphas": [float(g) for g in grid], "roots": [pair(r) for r in roots],
+            "chosen": pair(chosen)}
+
+
+def _region(law: str, t, model, alphas, horizon, point) -> dict | None:
+    a_grid = np.logspace(np.log10(alphas[0]) - 1.5, np.log10(alphas[0]) + 1.5, 41)
+    t_grid = np.logspace(np.log10(horizon) - 1.5, np.log10(horizon) + 1.5, 41)
+    scale = [a / alphas[0] for a in alphas]
+    boundaries = []
+    if law in ("dnrc", "snrc"):
+        chans = [analyse_channel(c.order) for c in t.channels]
+        stable = []
+        for T in t_grid:
+            row = []
+            for a in a_grid:
+                if law == "snrc":
+                    row.append(all(ch.snrc_hurwitz for ch in chans))
+                else:
+                    row.append(all(_in_float_set(ch.stable_set, a * s * T) for ch, s in zip(chans, scale)))
+            stable.append(row)
+        if law == "dnrc":
+            for c, ch, s in zip(t.channels, chans, scale):
+                if ch.beta_threshold and ch.beta_threshold > 0:
+                    boundaries.append({"label": f"{c.name}: alpha T = {ch.beta_threshold:.6g}",
+                                       "alpha": [float(ch.beta_threshold / (s * T)) for T in t_grid],
+                                       "horizon": [float(T) for T in t_grid]})
+    elif point is not None:
+        A, B, C = linearisation(model, point[0], point[1])
+        stable = []
+        for T in t_grid:
+            K, J = predictor_gains(A, B, C, T)
+            row = []
+            for a in a_grid:
+                try:
+                    eig = phi_eigenvalues(A, B, K, J, np.array([a * s for s in scale]), law == "predictor_ff")
+                    row.append(bool(np.max(eig.real) < 0))
+                except np.linalg.LinAlgError:
+                    row.append(False)
+            stable.append(row)
+    else:
+        return None
+    # keep only unique boundary labels (equal orders give the same curve)
+    seen, uniq = set(), []
+    for b in boundaries:
+        if b["label"].split(":")[1] not in seen:
+            seen.add(b["label"].split(":")[1])
+            uniq.append(b)
+    return {"alpha": [float(a) for a in a_grid], "horizon": [float(T) for T in t_grid], "stable": stable,
+            "boundaries": uniq, "chosen": [float(alphas[0]), float(horizon)]}
+
+
+def _in_float_set(st: sympy.Set, value: float) -> bool:
+    for iv in set_intervals(st):
+        lo, hi = float(iv.inf), float(iv.sup)
+        if lo < value < hi:
+            return True
+    return False
+
+
+def _response(lw, model, point, kind: str, alphas, horizon, dt) -> dict | None:
+    """Step response of the nonlinear loop: reference = nominal trajectory + 10 % of its scale (or 0.1)."""
+    x0, u0 = point
+    p = parameter_vector(model)
+    duration = float(min(10.0, max(3.0, 20 * horizon)))
+    h = output_function(model, lw.output_names)
+    steps = int(round((duration + 2 * horizon) / dt)) + 2
+    plant = plant_step(model, dt)
+    xs = [np.asarray(x0, float)]
+    for _ in range(steps):
+        xs.append(np.array(plant(xs[-1], u0, p)).ravel())
+    ys = np.array(h.map(len(xs))(np.array(xs).T, p)).T
+    offset = np.maximum(0.1, 0.1 * np.abs(ys[0]))
+    times = np.arange(len(xs)) * dt
+
+    def ref(t):
+        return np.array([np.interp(t, times, ys[:, i]) for i in range(ys.shape[1])]).T + offset
+
+    def ref_rate(t):
+        return np.array([np.interp(t, times, np.gradient(ys[:, i], dt)) for i in range(ys.shape[1])]).T
+
+    try:
+        sim = simulate(lw, x0, u0, ref, duration, ref_rate, alpha=alphas, horizon=horizon, dt=dt)
+    except Exception:               # noqa: BLE001 - a failed simulation only drops the plot
+        return None
+    stride = max(1, len(sim.t) // 400)
+    rows = slice(None, None, stride)
+    outs = [{"label": n, "reference": [float(v) for v in sim.ref[rows, i]], "values": [float(v) for v in sim.y[rows, i]]}
+            for i, n in enumerate(lw.output_names)]
+    ins = [{"label": n, "values": [float(v) for v in sim.u[rows, i]],
+            "min": None if not np.isfinite(lw.umin[i]) else float(lw.umin[i]),
+            "max": None if not np.isfinite(lw.umax[i]) else float(lw.umax[i])} for i, n in enumerate(lw.input_names)]
+    return {"t": [float(v) for v in sim.t[rows]], "outputs": outs, "inputs": ins}
+
+
+def report_data(model: Model, law: str | None = None, alpha=None, horizon: float | None = None,
+                dt: float | None = None, plots: bool = True, timeout: float = 60.0,
+                transform: FlatTransform | None = None, exact_linearisation: bool = True) -> dict:
+    """Everything ``flatnr report`` prints, as plain data (see module doc).
+
+    ``transform`` reuses a derived flat transformation (else it is derived here);
+    ``exact_linearisation=False`` skips the exact ``Phi_alpha`` of a nonlinear
+    plant's linearisation (seconds for a quadrotor).
+    """
+    cfg = model.controller
+    law = law or cfg.law
+    if law not in REPORT_LAWS:
+        raise ReportError([Problem(model.source, "controller.law / --law",
+                                   f"the report covers the laws {', '.join(REPORT_LAWS)}, not '{law}'"
+                                   f" (known laws: {', '.join(LAWS)})")])
+    horizon = float(cfg.horizon if horizon is None else horizon)
+    dt = float(cfg.dt if dt is None else dt)
+    if transform is not None:
+        t = transform
+    else:
+        t = derive_transform(model, timeout=timeout) if model.flat_outputs or model.is_linear() else None
+    flat = bool(t is not None and t.flat)
+    n_out = len(t.channels) if flat and law in ("dnrc", "snrc") else len(model.outputs)
+    if alpha is None:
+        alphas = list(cfg.alpha_per_output(n_out))
+    else:
+        alphas = [float(a) for a in (alpha if isinstance(alpha, (list, tuple)) else [alpha])]
+        alphas = alphas * n_out if len(alphas) == 1 else alphas
+    if len(alphas) != n_out:
+        raise ReportError([Problem(model.source, "controller.alpha / --alpha",
+                                   f"{len(alphas)} alpha values given for {n_out} outputs; give one or {n_out}")])
+    if law in ("dnrc", "snrc") and not flat:
+        why = t.reason if t is not None else "it declares no flat outputs"
+        raise ReportError([Problem(model.source, "controller.law / --law",
+                                   f"the {law} law works in flat coordinates, but the model is not flat ({why}); "
+                                   "use --law predictor")])
+    if law in ("dnrc", "snrc") and not t.closed_form:
+        raise ReportError([Problem(model.source, "controller.law / --law",
+                                   f"the {law} law needs a closed-form reverse map; use --law predictor")])
+    if law.startswith("predictor") and len(model.outputs) != model.m:
+        raise ReportError([Problem(model.source, "outputs",
+                                   f"predictor NR needs as many tracked outputs as inputs "
+                                   f"({len(model.outputs)} outputs, {model.m} inputs)")])
+    if flat:
+        chan_alphas = alphas if law in ("dnrc", "snrc") else list(cfg.alpha_per_output(len(t.channels)))
+        channels = [_channel_data(c, a, horizon, law) for c, a in zip(t.channels, chan_alphas)]
+    else:
+        channels = []
+    lw = law_from_model(model, law, transform=t if flat else None, icbf=False)
+    ls = local_stability(lw, alpha=alphas, horizon=horizon, dt=dt)
+    point = _point(ls, model)
+    linear = model.is_linear()
+    loop = None
+    if law.startswith("predictor") and (linear or exact_linearisation):
+        loop = _linear_loop_data(model, alphas, horizon, point)
+    basis = []
+    if law in ("dnrc", "snrc"):
+        exact_ok = all(c["stable"] for c in channels)
+        basis.append(("every channel's " + ("SNRC polynomial is Hurwitz" if law == "snrc" else
+                                             "beta = alpha T lies in the exact stable set"))
+                     if exact_ok else "some channel fails its exact Hurwitz condition")
+        stable = exact_ok and ls.stable
+    elif loop is not None and linear:
+        stable = bool(loop["stable"]) and ls.stable
+        basis.append("Phi_alpha of the linear plant is " + ("Hurwitz (exact Routh-Hurwitz)" if loop["stable"]
+                                                            else "not Hurwitz (exact Routh-Hurwitz)"))
+    else:
+        stable = ls.stable
+    basis.append(f"sampled nonlinear loop (dt = {dt:g} s) linearised at {'an equilibrium' if ls.kind == 'equilibrium' else 'a reference'}: "
+                 + (f"spectral radius {ls.spectral_radius:.6f}" if ls.constant else f"growth rate {ls.growth_rate:.4g} 1/s")
+                 + (" (stable)" if ls.stable else " (NOT stable)"))
+    lyap = None
+    if law.startswith("predictor"):
+        cert = lyapunov_certificate(model, points=100)
+        bound = error_bound(lw, points=100, alpha=min(alphas))
+        lyap = {"statement_latex": r"V = \tfrac12 |r(t+T) - g|^2,\quad \dot V = -2\alpha V",
+                "proved": cert.proved, "note": cert.symbolic_note, "numeric_residual": cert.numeric_max_residual,
+                "nu1": bound.nu1, "nu2": bound.nu2, "bound": bound.bound, "alpha": bound.alpha}
+    data = {
+        "generated_by": "flatnr", "version": __version__, "model": model.name,
+        "source": model.source.rsplit("/", 1)[-1], "description": model.description.strip(),
+        "flat": flat, "reason": "" if flat else (t.reason if t is not None else "no flat outputs declared"),
+        "linear": linear, "channels": channels, "linear_loop": loop, "local": _local_data(ls), "lyapunov": lyap,
+        "law_description": lw.description,
+        "verdict": {"law": law, "alpha": alphas[0] if len(set(alphas)) == 1 else alphas, "alphas": alphas,
+                    "horizon": horizon, "dt": dt, "stable": bool(stable), "basis": "; ".join(basis)},
+        "plots": None,
+    }
+    if plots:
+        data["plots"] = {"root_locus": _root_locus(law, t, model, alphas, horizon, point),
+                         "stability_region": _region(law, t, model, alphas, horizon, point),
+                         "response": _response(lw, model, point, ls.kind, alphas, horizon, dt)}
+    return data
+
+
+def _point(ls, model: Model):
+    vals = dict(ls.point)
+    return (np.array([vals[n] for n in model.state_names]), np.array([vals[n] for n in model.input_names]))
+

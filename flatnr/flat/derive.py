@@ -1,0 +1,178 @@
+"""The endogenous transformation of a flat system: derivation and result object.
+
+    derive_transform(model) -> FlatTransform
+
+1. structure (flatnr.flat.structure): are the flat outputs flat, with which orders r_i?
+2. forward map: the flag y_i^(k) = D^k h_i(x) along x' = f(x, u), k <= r_i, with
+   input derivatives as new symbols (flatnr.core.jets);
+3. reverse map in closed form (flatnr.flat.solve), simplified; otherwise, when the
+   rank test says the flag map is invertible, a numeric reverse map
+   (flatnr.flat.numeric_reverse);
+4. dynamic extension: the input derivatives the flat state depends on;
+5. singular set of the reverse map, and the certificate (flatnr.flat.certificate).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import Sequence
+
+import numpy as np
+import sympy
+
+from flatnr.core.jets import derivative_map, jet, split_jet, total_derivative
+from flatnr.core.model import Model, Output
+from flatnr.core.region import parameter_point, sample_region
+from flatnr.flat.solve import FlagProblem, nice, solve_flag
+from flatnr.flat.structure import Structure, analyse_structure
+from flatnr.core.timeout import time_limit
+from flatnr.flat.certificate import certify_transform
+from flatnr.flat.linear_flat import linear_flat_outputs
+from flatnr.flat.numeric_reverse import NumericReverse
+from flatnr.flat.singular import singular_set
+from flatnr.flat.transform import Channel, FlatTransform, Singularity, angle_variables, flag_derivative
+
+__all__ = ["derive_transform", "FlatTransform", "Channel", "Singularity", "flag_derivative"]
+
+
+def _forward_flags(model: Model, outputs: Sequence[Output], orders: Sequence[int]) -> tuple[Channel, ...]:
+    top = max(orders)
+    dmap = derivative_map(model.x, model.dynamics, model.u, top)
+    channels = []
+    for out, r in zip(outputs, orders):
+        chain = [out.expr]
+        for _ in range(r):
+            # expand_trig + cancel: a rational normal form in sin/cos of the states, without the
+            # double-angle forms simplify() would create (they hide the sin/cos pairs from the solver)
+            chain.append(sympy.cancel(sympy.expand_trig(total_derivative(chain[-1], dmap))))
+        flag = tuple(jet(out.name, k) if k else sympy.Symbol(out.name, real=True) for k in range(r + 1))
+        channels.append(Channel(out, r, flag, tuple(chain)))
+    return tuple(channels)
+
+
+def _bounded_flag_derivative(channels: Sequence[Channel]):
+    """d/dt of an expression that must stay inside the flag (None when it would leave it)."""
+    tops = {c.flag[-1] for c in channels}
+    inner = flag_derivative(channels)
+
+    def derivative(expr):
+        if expr.free_symbols & tops:
+            return None
+        return inner(expr)
+    return derivative
+
+
+def _points(model: Model, channels: Sequence[Channel], jets: Sequence[sympy.Symbol], n: int, seed: int):
+    """Consistent (manifold) points and unrelated (generic) points, as sympy Floats."""
+    rng = np.random.default_rng(seed)
+    sample = sample_region(model, n, rng, jets=jets)
+    params = parameter_point(model)
+    manifold = []
+    for i in range(n):
+        pt = {s: sympy.Float(float(v[i])) for s, v in sample.items()}
+        pt.update({s: sympy.Float(v) for s, v in params.items()})
+        for c in channels:
+            for sym, expr in zip(c.flag, c.forward):
+                pt[sym] = sympy.Float(complex(sympy.N(expr.xreplace(pt))).real)
+        manifold.append(pt)
+    generic = []
+    symbols = set(model.x) | set(model.u) | set(jets) | {s for c in channels for s in c.flag}
+    for i in range(n):
+        pt = {s: sympy.Float(rng.uniform(0.3, 1.7) * rng.choice([-1, 1])) for s in symbols}
+        # parameters random too (with their sign): identities must hold for every parameter value,
+        # and a nominal mass of 1 would hide a missing factor of the mass
+        pt.update({s: sympy.Float(rng.uniform(0.5, 2.0) * (1 if v >= 0 else -1)) for s, v in params.items()})
+        generic.append(pt)
+    return tuple(manifold), tuple(generic)
+
+
+def derive_transform(model: Model, timeout: float | None = 60.0, seed: int = 0,
+                     certify: bool = True, numeric_points: int = 1000) -> FlatTransform:
+    """Derive and certify the endogenous transformation of ``model``.
+
+    Returns a FlatTransform with ``flat=False`` and a reason when the outputs
+    are not flat; raises DerivationTimeout when ``timeout`` seconds pass.
+    """
+    start = time.perf_counter()
+    with time_limit(timeout, f"flat transformation of '{model.name}'"):
+        derived = False
+        outputs = model.flat_outputs
+        if not outputs:
+            if not model.is_linear():
+                structure = Structure(False, None, None, "", ())
+                return FlatTransform(model, False, "no [flat_outputs] declared (flat outputs are derived "
+                                     "automatically only for linear models); declare them", structure)
+            outputs = linear_flat_outputs(model)
+            if outputs is None:
+                structure = Structure(False, None, None, "", ())
+                return FlatTransform(model, False, "the linear model is not controllable, so it has no flat output",
+                                     structure)
+            model = model.with_flat_outputs(outputs)
+            derived = True
+        structure = analyse_structure(model, outputs)
+        if not structure.flat:
+            return FlatTransform(model, False, structure.reason, structure, derived_outputs=derived,
+                                 elapsed=time.perf_counter() - start)
+        channels = _forward_flags(model, outputs, structure.orders)
+        forward_syms = set().union(*(e.free_symbols for c in channels for e in c.forward))
+        jets = tuple(sorted((s for s in forward_syms if split_jet(s)[1] > 0), key=str))
+        unknowns = frozenset(model.x) | frozenset(model.u) | frozenset(jets)
+        manifold, generic = _points(model, channels, jets, 6, seed)
+        equations = tuple((c.flag[k] - c.forward[k], c.name + "'" * k if k <= 3 else f"{c.name}^({k})")
+                          for c in channels for k in range(c.order + 1))
+        problem = FlagProblem(equations, unknowns, model.x + model.u, dict(zip(model.x, model.dynamics)),
+                              _bounded_flag_derivative(channels), manifold, generic, angle_variables(model))
+        solution = solve_flag(problem)
+        numeric = None
+        state_map = input_map = None
+        jet_maps: dict = {}
+        compensator = _compensator(model, channels)
+        if solution.complete:
+            state_map = tuple(nice(solution.solved[s]) for s in model.x)
+            input_map = tuple(nice(solution.solved[s]) for s in model.u)
+            # symbolic maps only for the compensator's input derivatives (reported, and needed by
+            # controllers); the certificate differentiates psi numerically for the others
+            jet_maps = _jet_maps(model, channels, input_map, [s for s in compensator if split_jet(s)[1] > 0])
+        else:
+            numeric = NumericReverse.build(model, channels, jets)
+        transform = FlatTransform(
+            model, True, "", structure, channels, state_map, input_map, jet_maps, compensator,
+            solution.steps, solution.complete, numeric, derived_outputs=derived)
+        if solution.complete:
+            transform = _replace(transform, singular=singular_set(transform))
+        if certify:
+            transform = _replace(transform, certificate=certify_transform(transform, numeric_points, seed))
+        return _replace(transform, elapsed=time.perf_counter() - start)
+
+
+def _replace(t: FlatTransform, **changes) -> FlatTransform:
+    return replace(t, **changes)
+
+
+def _jet_maps(model: Model, channels, input_map, jets) -> dict:
+    """Reverse maps of the input derivatives in the forward map, by differentiating psi along the flag."""
+    need: dict[sympy.Symbol, int] = {}
+    for s in jets:
+        base, k = split_jet(s)
+        need[base] = max(need.get(base, 0), k)
+    extra = max(need.values(), default=0)
+    D = flag_derivative(channels, extra=extra + 1)
+    out = {}
+    for u, psi in zip(model.u, input_map):
+        current = psi
+        for k in range(1, need.get(u.name, 0) + 1):
+            current = D(current)
+            # only short maps are worth simplifying; long ones are for numeric use and proofs
+            out[jet(u, k)] = current = nice(current) if sympy.count_ops(current) < 300 else current
+    return out
+
+
+def _compensator(model: Model, channels) -> tuple[sympy.Symbol, ...]:
+    """Inputs and input derivatives the flat state (flag below the top) depends on."""
+    used = set()
+    for c in channels:
+        for e in c.forward[:-1]:
+            used |= e.free_symbols
+    inputs = {s for s in model.u}
+    return tuple(sorted((s for s in used if s in inputs or (split_jet(s)[1] > 0 and s not in set(model.p))),
+                        key=lambda s: (split_jet(s)[0], split_jet(s)[1])))

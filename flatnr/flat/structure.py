@@ -1,0 +1,224 @@
+"""Structural flatness test: generic ranks of the flag map.
+
+For candidate derivative orders K = (K_1, ..., K_m) the flag map
+(x, u, u', ..., u^(q)) -> (y_i^(k), k <= K_i) is differentiated with CasADi
+(sympy's expression swell makes high-order flags of e.g. the cart-pole take
+minutes; CasADi's graphs take milliseconds) and its Jacobian J is evaluated
+at random points of the operating region. A state or input z is a function of
+the flag exactly when e_z lies in the row space of J, i.e. when the z-column
+of every null vector of J vanishes. The outputs are flat with orders r when
+every state and input is recovered and the flag rows are independent (no
+differential relation among the outputs).
+
+This decides flatness and the orders before any symbolic solving, and gives
+the reason when the outputs are not flat.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import casadi
+import numpy as np
+
+from flatnr.core.casadi_bridge import to_casadi
+from flatnr.core.model import Model, Output
+from flatnr.core.region import sample_region
+
+RANK_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class RankStep:
+    """Generic rank of the flag Jacobian for one order vector (for reports)."""
+
+    orders: tuple[int, ...]
+    rows: int
+    columns: int
+    rank: int
+    unrecovered: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Structure:
+    """Result of the structural test.
+
+    ``orders`` are the flat orders r_i (x = phi(y..y^(r-1)), u = psi(y..y^(r)));
+    ``state_orders`` the flag orders the states alone need. When ``flat`` is
+    False, ``reason`` says which condition fails.
+    """
+
+    flat: bool
+    orders: tuple[int, ...] | None
+    state_orders: tuple[int, ...] | None
+    reason: str
+    steps: tuple[RankStep, ...]
+
+
+class _FlagJacobian:
+    """Numeric Jacobians of truncated flags at fixed sample points."""
+
+    def __init__(self, model: Model, outputs: Sequence[Output], max_order: int, points: int, seed: int):
+        n, m = model.n, model.m
+        self.model, self.max_order = model, max_order
+        values = model.parameter_values
+        x = casadi.SX.sym("x", n)
+        jets = [casadi.SX.sym(f"u{k}", m) for k in range(max_order + 1)]
+        bind = {s: x[i] for i, s in enumerate(model.x)}
+        bind.update({s: jets[0][j] for j, s in enumerate(model.u)})
+        f = casadi.vertcat(*to_casadi([e.subs(values) for e in model.dynamics], bind))
+        h = to_casadi([o.expr.subs(values) for o in outputs], bind)
+        z = casadi.vertcat(x, *jets[:-1])
+        zdot = casadi.vertcat(f, *jets[1:])
+        self.z, self.zdot = z, zdot
+        self.flags = [[hi] for hi in h]  # extended on demand by _chain: high orders are costly
+        self.x, self.jets = x, jets
+        self.names = list(model.state_names) + list(model.input_names)
+        rng = np.random.default_rng(seed)
+        sample = sample_region(model, points, rng)
+        self.points = []
+        for p in range(points):
+            xs = [sample[s][p] for s in model.x]
+            us = [sample[s][p] for s in model.u]
+            rest = rng.uniform(-1.0, 1.0, m * max_order).tolist()
+            self.points.append(np.array(xs + us + rest))
+
+    def _chain(self, i: int, order: int) -> list:
+        chain = self.flags[i]
+        while len(chain) <= order:
+            chain.append(casadi.jtimes(chain[-1], self.z, self.zdot))
+        return chain
+
+    def analyse(self, orders: Sequence[int]) -> tuple[int, int, int, np.ndarray, int | None]:
+        """(rows, columns, rank, recovered mask over x and u, first dependent row or None)."""
+        top = max(orders)
+        rows = [self._chain(i, K)[k] for i, K in enumerate(orders) for k in range(K + 1)]
+        cols = casadi.vertcat(self.x, *self.jets[:max(top, 1)])
+        allvars = casadi.vertcat(self.x, *self.jets)
+        fn = casadi.Function("J", [allvars], [casadi.jacobian(casadi.vertcat(*rows), cols)])
+        best = None
+        for pt in self.points:
+            J = _equilibrate(np.array(fn(pt)))
+            if not np.all(np.isfinite(J)):
+                continue
+            sv, vt = _svd(J)
+            tol = RANK_RTOL * max(J.shape) * (sv[0] if sv.size and sv[0] > 0 else 1.0)
+            rank = int(np.sum(sv > tol))
+            null = vt[rank:, :]
+            nz = self.model.n + self.model.m
+            recovered = np.all(np.abs(null[:, :nz]) < 1e-7, axis=0) if null.size else np.ones(nz, bool)
+            if best is None or rank > best[0]:
+                best = (rank, recovered, J)
+            elif rank == best[0]:
+                best = (rank, best[1] & recovered, best[2])
+        if best is None:
+            raise ValueError("the flag is not finite at any sample point of the operating region")
+        rank, recovered, J = best
+        dependent = None
+        if rank < J.shape[0]:
+            dependent = _first_dependent_row(J)
+        return J.shape[0], J.shape[1], rank, recovered, dependent
+
+
+def _equilibrate(J: np.ndarray, sweeps: int = 3) -> np.ndarray:
+    """Scale rows and columns to unit norm.
+
+    High derivatives of stiff models (tyre stiffness over mass, ...) differ by
+    many orders of magnitude; scaling keeps the numeric rank honest. Neither
+    scaling changes the row space's answer to "is e_j in it?".
+    """
+    J = J.copy()
+    # entries at round-off level are structural zeros (e.g. 5/88 - 2*5/176 evaluated in floating
+    # point); scaling would blow them up into spurious dependencies
+    J[np.abs(J) <= 1e-12 * max(np.max(np.abs(J), initial=0.0), 1e-300)] = 0.0
+    for _ in range(sweeps):
+        rows = np.linalg.norm(J, axis=1)
+        J[rows > 0] /= rows[rows > 0, None]
+        cols = np.linalg.norm(J, axis=0)
+        J[:, cols > 0] /= cols[cols > 0]
+    return J
+
+
+def _svd(J: np.ndarray):
+    if J.size == 0:
+        return np.zeros(0), np.eye(J.shape[1])
+    _, sv, vt = np.linalg.svd(J)
+    # complete vt to a square basis when J has fewer rows than columns
+    return sv, vt
+
+
+def _first_dependent_row(J: np.ndarray) -> int:
+    for k in range(1, J.shape[0] + 1):
+        sub = J[:k]
+        sv = np.linalg.svd(sub, compute_uv=False)
+        if int(np.sum(sv > RANK_RTOL * max(sub.shape) * max(sv[0], 1e-300))) < k:
+            return k - 1
+    return J.shape[0] - 1
+
+
+def _row_name(outputs: Sequence[Output], orders: Sequence[int], row: int) -> str:
+    for out, K in zip(outputs, orders):
+        if row <= K:
+            return out.name + "'" * row if row <= 3 else f"{out.name}^({row})"
+        row -= K + 1
+    return "?"
+
+
+def analyse_structure(model: Model, outputs: Sequence[Output] | None = None,
+                      max_order: int | None = None, points: int = 3, seed: int = 1) -> Structure:
+    """Decide whether ``outputs`` (default: the model's flat outputs) are flat, and their orders.
+
+    Orders are searched uniformly K = 0, 1, ..., max_order (default n + 1) and
+    then lowered channel by channel while every state and input stays recovered.
+    """
+    outputs = tuple(outputs if outputs is not None else model.flat_outputs)
+    m = model.m
+    if len(outputs) != m:
+        return Structure(False, None, None, f"{len(outputs)} outputs for {m} inputs: a flat output has one component per input", ())
+    max_order = max_order if max_order is not None else model.n + 1
+    flags = _FlagJacobian(model, outputs, max_order, points, seed)
+    steps: list[RankStep] = []
+
+    def run(orders, targets):
+        rows, cols, rank, recovered, dependent = flags.analyse(orders)
+        missing = tuple(name for name, ok in zip(flags.names, recovered) if not ok)
+        steps.append(RankStep(tuple(orders), rows, cols, rank, missing))
+        ok_targets = all(recovered[i] for i in targets)
+        return ok_targets, dependent, missing, rank, rows, cols
+
+    all_vars = range(model.n + m)
+    for K in range(max_order + 1):
+        orders = [K] * m
+        ok, dependent, missing, rank, rows, cols = run(orders, all_vars)
+        if dependent is not None:
+            name = _row_name(outputs, orders, dependent)
+            return Structure(False, None, None,
+                             f"{name} is a function of lower derivatives of the outputs (flag rank {rank} < {rows} rows): "
+                             "the outputs satisfy a differential relation, so they are not independent flat outputs",
+                             tuple(steps))
+        if ok:
+            break
+    else:
+        return Structure(False, None, None,
+                         f"with every output differentiated up to order {max_order} the flag map has rank {rank} "
+                         f"in {cols} unknowns (states, inputs and input derivatives); "
+                         f"{', '.join(missing)} {'is' if len(missing) == 1 else 'are'} not a function of the flag, "
+                         f"so the declared outputs are not flat (searched up to order {max_order}; "
+                         + ("for a single input each further derivative adds one equation and one new unknown, so the "
+                            "deficit never closes)" if m == 1 else "higher orders were not searched)"), tuple(steps))
+    full = _lower(run, [K] * m, all_vars)
+    states_only = _lower(run, list(full), range(model.n))
+    orders = tuple(max(a, b + 1) for a, b in zip(full, states_only))
+    return Structure(True, orders, tuple(states_only), "", tuple(steps))
+
+
+def _lower(run, orders: list[int], targets) -> list[int]:
+    """Lower each channel's order in turn while the targets stay recovered."""
+    orders = list(orders)
+    for i in range(len(orders)):
+        while orders[i] > 0:
+            trial = orders[:i] + [orders[i] - 1] + orders[i + 1:]
+            if not run(trial, targets)[0]:
+                break
+            orders = trial
+    return orders

@@ -1,0 +1,155 @@
+"""Tabulated references: a CSV table (time plus one column per output) interpolated by a spline.
+
+Split from :mod:`flatnr.reference.references` (which re-exports both names) to keep one concept per module.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from flatnr.core.errors import FlatnrError, ModelError, Problem
+from flatnr.reference.base import Reference, as_times
+
+__all__ = ["Tabulated", "from_csv"]
+
+
+@dataclass(frozen=True, eq=False)
+class Tabulated(Reference):
+    """A table ``(times, values)`` interpolated by a cubic spline (scipy, not-a-knot).
+
+    Before the first and after the last time the reference holds the end
+    value with rate 0.  ``duration`` is the last time.
+    """
+
+    times: tuple[float, ...] = ()
+    values: tuple[tuple[float, ...], ...] = ()
+    source: str = "<table>"
+    kind: ClassVar[str] = "csv"
+    _spline: object = field(init=False, repr=False, compare=False, default=None)
+
+    def __post_init__(self) -> None:
+        from scipy.interpolate import CubicSpline
+
+        t = np.asarray(self.times, float)
+        v = np.asarray(self.values, float).reshape(len(t), -1) if len(t) else np.zeros((0, len(self.names)))
+        if len(self.base) == 0:
+            object.__setattr__(self, "base", tuple(v[0]) if len(v) else ())
+        super().__post_init__()
+        if self.ramp:
+            raise ValueError("a table reference has no speed ramp (ramp must be 0)")
+        if len(t) < 2 or v.shape[1] != self.m:
+            raise ValueError("a table needs at least 2 rows and one column per output")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v)) and np.all(np.diff(t) > 0)):
+            raise ValueError("table times must be finite and increasing, values finite")
+        object.__setattr__(self, "times", tuple(map(float, t)))
+        object.__setattr__(self, "values", tuple(tuple(map(float, row)) for row in v))
+        object.__setattr__(self, "_spline", CubicSpline(t, v, axis=0))
+
+    @property
+    def duration(self) -> float:
+        return self.times[-1]
+
+    def value(self, t) -> np.ndarray:
+        t = as_times(t)
+        return np.asarray(self._spline(np.clip(t, self.times[0], self.times[-1])), float).reshape(t.size, self.m)
+
+    def rate(self, t) -> np.ndarray:
+        t = as_times(t)
+        inside = (t >= self.times[0]) & (t <= self.times[-1])
+        d = np.asarray(self._spline(np.clip(t, self.times[0], self.times[-1]), 1), float).reshape(t.size, self.m)
+        return np.where(inside[:, None], d, 0.0)
+
+    def as_path(self):
+        raise FlatnrError(f"the table reference {self.source} is a spline, not an expression of time: reference "
+                          "shaping needs an analytic reference (circle, lemniscate, lane_change, step)")
+
+    def describe(self) -> str:
+        return (f"table {self.source} ({len(self.times)} rows, t = {self.times[0]:g} .. {self.times[-1]:g} s), "
+                "cubic spline")
+
+    def parameters(self) -> dict:
+        return {"source": self.source, "rows": len(self.times), "t_first": self.times[0], "t_last": self.times[-1]}
+
+
+# ----------------------------------------------------------------------------
+# CSV
+# ----------------------------------------------------------------------------
+def from_csv(path, names: Sequence[str]) -> Tabulated:
+    """Read a reference table: a header ``t,<name>,...`` then one row per time (seconds).
+
+    Columns may come in any order and extra columns are ignored; every cell
+    of the used columns must be a finite number, the times strictly
+    increasing, at least 2 rows.  Blank lines are skipped.  Every problem is
+    reported (file, line, column) in one :class:`~flatnr.core.errors.ModelError`.
+    """
+    path = os.fspath(path)
+    names = tuple(names)
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            rows = [(i, row) for i, row in enumerate(csv.reader(fh), start=1)]
+    except FileNotFoundError:
+        raise FlatnrError(f"{path}: reference file not found") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise FlatnrError(f"{path}: cannot read the reference table ({exc})") from None
+    rows = [(i, [c.strip() for c in row]) for i, row in rows if any(c.strip() for c in row)]
+    wanted = ("t",) + names
+    expect = ", ".join(wanted)
+    if not rows:
+        raise ModelError([Problem(path, "line 1", f"empty file; expected a header row '{expect}' and data rows")])
+    head_line, header = rows[0]
+    problems = []
+    dup = sorted({c for c in header if header.count(c) > 1})
+    for c in dup:
+        problems.append(Problem(path, f"line {head_line}", f"column '{c}' appears more than once"))
+    missing = [c for c in wanted if c not in header]
+    for c in missing:
+        problems.append(Problem(path, f"line {head_line}",
+                                f"missing column '{c}' (the header must name t and every tracked output: {expect})"))
+    if problems:
+        raise ModelError(problems)
+    cols = [header.index(c) for c in wanted]
+    data = []
+    for line, row in rows[1:]:
+        if len(row) != len(header):
+            problems.append(Problem(path, f"line {line}", f"{len(row)} cells, but the header has {len(header)}"))
+            continue
+        vals = []
+        for name, j in zip(wanted, cols):
+            cell = row[j]
+            try:
+                v = float(cell)
+            except ValueError:
+                problems.append(Problem(path, f"line {line}, column '{name}'", f"{cell!r} is not a number"))
+                v = math.nan
+            else:
+                if not math.isfinite(v):
+                    problems.append(Problem(path, f"line {line}, column '{name}'",
+                                            f"{cell!r} is not a finite number (NaN or infinity)"))
+            vals.append(v)
+        data.append((line, vals))
+    if len(data) < 2 and not problems:
+        problems.append(Problem(path, f"line {head_line}",
+                                f"{len(data)} data row{'s' if len(data) != 1 else ''}; at least 2 are needed"))
+    prev = None
+    for line, vals in data:
+        if prev is not None and math.isfinite(vals[0]) and math.isfinite(prev) and not vals[0] > prev:
+            problems.append(Problem(path, f"line {line}, column 't'",
+                                    f"time {vals[0]:g} is not greater than the previous row's {prev:g} "
+                                    "(times must increase strictly)"))
+        if math.isfinite(vals[0]):
+            prev = vals[0]
+    if problems:
+        raise ModelError(problems[:20])
+    arr = np.array([v for _, v in data], float)
+    return Tabulated(names, (), times=arr[:, 0], values=arr[:, 1:], source=path)
+
+
+# ----------------------------------------------------------------------------
+# from a model and its initial point
+# ----------------------------------------------------------------------------
