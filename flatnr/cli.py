@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from flatnr.core.version import __version__
@@ -29,6 +30,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="flatnr",
         description="Newton-Raphson tracking controllers: flat maps, NR laws, stability conditions, code.")
     parser.add_argument("--version", action="version", version=f"flatnr {__version__}")
+    parser.add_argument("--no-cache", action="store_true",
+                        help="derive everything afresh: neither read nor write the derivation cache "
+                             "(~/.cache/flatnr, or $FLATNR_CACHE_DIR)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     check = sub.add_parser("check", help="derive and certify the endogenous transformation of a model",
                            description="Derive the flat outputs' orders, the reverse map x = phi(flag), "
@@ -380,7 +384,40 @@ def _proofs(args) -> int:
     return 0
 
 
+def _check_cache_key(args) -> str | None:
+    """The key of ``flatnr check``'s finished output: the file's bytes, the options, the code.
+
+    Read before sympy is imported, so that a repeated check answers in a fraction of a second;
+    None (no cache) for anything but a regular, readable file.
+    """
+    import hashlib
+    import stat
+
+    from flatnr.core import cache
+
+    if not cache.enabled():
+        return None
+    try:
+        if not stat.S_ISREG(os.stat(args.model).st_mode):
+            return None
+        with open(args.model, "rb") as fh:
+            data = fh.read(1 << 24)
+    except OSError:
+        return None
+    digest = hashlib.sha256(data).hexdigest()
+    options = f"path={os.path.abspath(args.model)};format={args.format};timeout={args.timeout!r};points={args.points}"
+    return cache.cache_key("check-output", digest, options)
+
+
 def _check(args) -> int:
+    from flatnr.core import cache
+
+    key = _check_cache_key(args)
+    hit = cache.load(key) if key else None
+    if isinstance(hit, dict) and isinstance(hit.get("stdout"), str) and hit.get("code") in (0, 1):
+        sys.stdout.write(hit["stdout"])
+        return hit["code"]
+
     from flatnr.flat.derive import derive_transform
     from flatnr.core.loader import load_model
     from flatnr.flat.summary import format_text, transform_dict
@@ -390,11 +427,15 @@ def _check(args) -> int:
         raise FlatnrError("--points must be at least 1")
     transform = derive_transform(model, timeout=args.timeout, numeric_points=args.points)
     if args.format == "json":
-        sys.stdout.write(json.dumps(transform_dict(transform), indent=2) + "\n")
+        text = json.dumps(transform_dict(transform), indent=2) + "\n"
     else:
-        sys.stdout.write(format_text(transform))
+        text = format_text(transform)
+    sys.stdout.write(text)
     ok = transform.flat and (transform.certificate is None or transform.certificate.ok)
-    return 0 if ok else 1
+    code = 0 if ok else 1
+    if key:
+        cache.store(key, {"stdout": text, "code": code})
+    return code
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -403,6 +444,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    if args.no_cache:
+        os.environ["FLATNR_NO_CACHE"] = "1"      # the environment, so that worker processes inherit it
     try:
         return {"check": _check, "proofs": _proofs, "report": _report, "sweep": _sweep,
                 "verify": _verify, "robustness": _robustness, "codegen": _codegen,

@@ -25,6 +25,7 @@ from flatnr.core.model import Model, Output
 from flatnr.core.region import parameter_point, sample_region
 from flatnr.flat.solve import FlagProblem, nice, solve_flag
 from flatnr.flat.structure import Structure, analyse_structure
+from flatnr.core import cache as disk_cache
 from flatnr.core.timeout import time_limit
 from flatnr.flat.certificate import certify_transform
 from flatnr.flat.linear_flat import linear_flat_outputs
@@ -87,12 +88,30 @@ def _points(model: Model, channels: Sequence[Channel], jets: Sequence[sympy.Symb
 
 
 def derive_transform(model: Model, timeout: float | None = 60.0, seed: int = 0,
-                     certify: bool = True, numeric_points: int = 1000) -> FlatTransform:
+                     certify: bool = True, numeric_points: int = 1000, cache: bool = True) -> FlatTransform:
     """Derive and certify the endogenous transformation of ``model``.
 
     Returns a FlatTransform with ``flat=False`` and a reason when the outputs
     are not flat; raises DerivationTimeout when ``timeout`` seconds pass.
+    With ``cache`` (and unless ``FLATNR_NO_CACHE`` is set) the result comes
+    from the persistent derivation cache (:mod:`flatnr.core.cache`) when the
+    same model was derived with the same options by the same code before;
+    such a result has ``from_cache = True``.
     """
+    key = None
+    if cache and disk_cache.enabled():
+        options = f"timeout={timeout!r};seed={seed};certify={certify};points={numeric_points}"
+        key = disk_cache.cache_key("transform", disk_cache.model_fingerprint(model), options)
+        hit = disk_cache.load(key)
+        if isinstance(hit, FlatTransform):
+            return replace(hit, model=model if hit.model == model else hit.model, from_cache=True)
+    result = _derive(model, timeout, seed, certify, numeric_points)
+    if key is not None:
+        disk_cache.store(key, result)
+    return result
+
+
+def _derive(model: Model, timeout: float | None, seed: int, certify: bool, numeric_points: int) -> FlatTransform:
     start = time.perf_counter()
     with time_limit(timeout, f"flat transformation of '{model.name}'"):
         derived = False

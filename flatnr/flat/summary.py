@@ -91,7 +91,7 @@ def format_text(t) -> str:
         return "\n".join(lines) + "\n"
     cert = t.certificate
     verdict = "yes" if cert is None or cert.ok else "UNCERTIFIED (see certificate)"
-    lines.append(f"flat: {verdict}   (derived in {t.elapsed:.2f} s)")
+    lines.append(f"flat: {verdict}   (derived in {t.elapsed:.2f} s" + (", from the cache)" if t.from_cache else ")"))
     title = "flat outputs (derived from the controllability indices)" if t.derived_outputs else "flat outputs"
     lines.append(f"{title}:")
     width = max(len(c.name) for c in t.channels)

@@ -111,6 +111,7 @@ class FlatTransform:
     certificate: Certificate | None = None
     derived_outputs: bool = False
     elapsed: float = 0.0
+    from_cache: bool = False     # answered from the persistent derivation cache (elapsed is then the original's)
 
     @property
     def orders(self) -> tuple[int, ...]:
