@@ -26,12 +26,13 @@ import numpy as np
 import sympy
 
 from flatnr.core.casadi_bridge import to_casadi
+from flatnr.core.jets import jet
 from flatnr.core.model import Model, Output
 from flatnr.core.region import region_box, region_test, sample_region
 
 __all__ = ["Plant", "plant_of", "sym", "bind", "integrate", "zoh_matrices", "parameter_vector", "input_bounds",
            "plant_step", "plant_rk4", "output_function", "find_equilibrium", "reference_start", "linearisation",
-           "CVODES_RTOL", "CVODES_ATOL"]
+           "Prolongation", "prolongation", "CVODES_RTOL", "CVODES_ATOL"]
 
 CVODES_RTOL, CVODES_ATOL = 1e-10, 1e-12
 
@@ -282,3 +283,44 @@ def reference_start(model: Model):
 def linearisation(model: Model, x0, u0, p=None):
     """``(A, B, C)`` of ``model`` (tracked outputs) at ``(x0, u0)`` (see :meth:`Plant.linearise`)."""
     return plant_of(model).linearise(x0, u0, p)
+
+
+@dataclass(frozen=True, eq=False)
+class Prolongation:
+    """The plant prolonged by input derivatives, at the nominal parameters (exact values substituted).
+
+    ``z = (x, u, u', ..., u^(order-1))`` with ``z' = (f(x, u), u', ..., u^(order))``: the
+    state of the flag map's Jacobians (:mod:`flatnr.flat.structure`) and of the certificate's
+    numeric maps (:mod:`flatnr.flat.certificate`).  ``jets[k]`` is the column of ``u^(k)``;
+    :meth:`translate` turns sympy expressions in ``x`` and the input jets into SX.
+    """
+
+    model: Model
+    x: ca.SX
+    jets: tuple
+    f: ca.SX
+    binding: dict
+
+    @property
+    def z(self) -> ca.SX:
+        return ca.vertcat(self.x, *self.jets[:-1])
+
+    @property
+    def zdot(self) -> ca.SX:
+        return ca.vertcat(self.f, *self.jets[1:])
+
+    def translate(self, exprs) -> list:
+        values = self.model.parameter_values
+        return to_casadi([e.subs(values) for e in exprs], self.binding)
+
+
+def prolongation(model: Model, order: int) -> Prolongation:
+    """The prolonged plant with input jets up to ``u^(order)`` (fresh symbols, see :class:`Prolongation`)."""
+    x = ca.SX.sym("x", model.n)
+    jets = tuple(ca.SX.sym(f"u{k}", model.m) for k in range(order + 1))
+    binding = {s: x[i] for i, s in enumerate(model.x)}
+    for k in range(order + 1):
+        binding.update({jet(u, k): jets[k][j] for j, u in enumerate(model.u)})
+    values = model.parameter_values
+    f = ca.vertcat(*to_casadi([e.subs(values) for e in model.dynamics], binding))
+    return Prolongation(model, x, jets, f, binding)

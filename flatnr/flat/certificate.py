@@ -24,6 +24,7 @@ import sympy
 from flatnr.core.casadi_bridge import to_casadi
 from flatnr.core.jets import jet, split_jet
 from flatnr.core.region import sample_region
+from flatnr.core.plant import prolongation
 from flatnr.core.timeout import SAFETY_SECONDS, attempt
 from flatnr.flat.transform import Certificate, Residual, angle_variables, flag_derivative
 
@@ -193,17 +194,11 @@ class _NumericMaps:
         model = t.model
         values = model.parameter_values
         top = max(c.order for c in t.channels) + extra
-        self.x = casadi.SX.sym("x", model.n)
-        self.jets = [casadi.SX.sym(f"u{k}", model.m) for k in range(top + 1)]
-        bind = {s: self.x[i] for i, s in enumerate(model.x)}
-        for k in range(top + 1):
-            bind.update({jet(u, k): self.jets[k][j] for j, u in enumerate(model.u)})
-        f = casadi.vertcat(*to_casadi([e.subs(values) for e in model.dynamics], bind))
-        z = casadi.vertcat(self.x, *self.jets[:-1])
-        zdot = casadi.vertcat(f, *self.jets[1:])
+        pro = prolongation(model, top)
+        self.x, self.jets, f, z, zdot = pro.x, list(pro.jets), pro.f, pro.z, pro.zdot
         self.levels = []          # per channel: list of SX flag entries up to r_i + extra
         for c in t.channels:
-            chain = to_casadi([e.subs(values) for e in c.forward], bind)
+            chain = pro.translate(c.forward)
             for _ in range(extra):
                 chain.append(casadi.jtimes(chain[-1], z, zdot))
             self.levels.append(chain)

@@ -20,6 +20,7 @@ import numpy as np
 import sympy
 
 from flatnr.core.casadi_bridge import to_casadi
+from flatnr.core.plant import parameter_vector
 from flatnr.core.region import region_box, sample_region
 
 
@@ -69,7 +70,7 @@ class NumericReverse:
         rng = np.random.default_rng(3)
         sample = sample_region(model, SEEDS, rng, jets=jets)
         seeds = tuple(tuple(float(sample[s][k]) for s in unknowns) for k in range(SEEDS))
-        return cls(unknowns, flags, tuple(model.p), tuple(q.value for q in model.parameters),
+        return cls(unknowns, flags, tuple(model.p), tuple(float(v) for v in parameter_vector(model)),
                    residual, jacobian, tuple(seed), model.n + model.m, region, seeds)
 
     def solve(self, flag: np.ndarray, guess: np.ndarray | None = None,

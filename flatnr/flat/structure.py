@@ -21,7 +21,7 @@ from typing import Sequence
 import casadi
 import numpy as np
 
-from flatnr.core.casadi_bridge import to_casadi
+from flatnr.core.plant import prolongation
 from flatnr.core.model import Model, Output
 from flatnr.core.region import sample_region
 
@@ -59,20 +59,13 @@ class _FlagJacobian:
     """Numeric Jacobians of truncated flags at fixed sample points."""
 
     def __init__(self, model: Model, outputs: Sequence[Output], max_order: int, points: int, seed: int):
-        n, m = model.n, model.m
+        m = model.m
         self.model, self.max_order = model, max_order
-        values = model.parameter_values
-        x = casadi.SX.sym("x", n)
-        jets = [casadi.SX.sym(f"u{k}", m) for k in range(max_order + 1)]
-        bind = {s: x[i] for i, s in enumerate(model.x)}
-        bind.update({s: jets[0][j] for j, s in enumerate(model.u)})
-        f = casadi.vertcat(*to_casadi([e.subs(values) for e in model.dynamics], bind))
-        h = to_casadi([o.expr.subs(values) for o in outputs], bind)
-        z = casadi.vertcat(x, *jets[:-1])
-        zdot = casadi.vertcat(f, *jets[1:])
-        self.z, self.zdot = z, zdot
+        pro = prolongation(model, max_order)
+        h = pro.translate([o.expr for o in outputs])
+        self.z, self.zdot = pro.z, pro.zdot
         self.flags = [[hi] for hi in h]  # extended on demand by _chain: high orders are costly
-        self.x, self.jets = x, jets
+        self.x, self.jets = pro.x, list(pro.jets)
         self.names = list(model.state_names) + list(model.input_names)
         rng = np.random.default_rng(seed)
         sample = sample_region(model, points, rng)
