@@ -54,3 +54,75 @@ def test_expiry_inside_a_gc_callback_is_not_lost():
         assert time.monotonic() - start < 3.0
     finally:
         gc.callbacks.remove(slow_callback)
+
+
+class _SlowExit:
+    """A context manager whose __exit__ takes a while (an expiry unwinding through it must not re-fire)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        _spin(0.2)
+        return False
+
+
+def test_slow_unwinding_gets_one_clean_timeout_and_leaves_no_timer():
+    import signal
+
+    before = signal.getsignal(signal.SIGALRM)
+    for _ in range(3):
+        with pytest.raises(DerivationTimeout):
+            with time_limit(0.05, "outer"):
+                with _SlowExit():
+                    try:
+                        attempt(10.0, _spin, 5.0)
+                    finally:
+                        _spin(0.2)            # unwinding takes four times the old 50 ms re-fire
+    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
+    assert signal.getsignal(signal.SIGALRM) is before
+    assert signal.SIGALRM not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
+
+
+def test_many_expiries_in_a_process_never_kill_it():
+    import subprocess
+    import sys
+
+    code = """
+import time
+from flatnr.core.errors import DerivationTimeout
+from flatnr.core.timeout import attempt, time_limit
+def spin(s):
+    end = time.monotonic() + s
+    while time.monotonic() < end:
+        pass
+hits = 0
+for i in range(40):
+    try:
+        with time_limit(0.002 * (1 + i % 3)):
+            try:
+                attempt(0.001 * (1 + i % 2), spin, 0.05)
+                spin(0.05)
+            finally:
+                spin(0.01)
+    except DerivationTimeout:
+        hits += 1
+spin(0.2)          # a stray timer would end the process here ("Alarm clock")
+print("ok", hits)
+"""
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.startswith("ok") and "Traceback" not in run.stderr
+
+
+def test_no_second_expiry_while_the_first_is_being_handled(monkeypatch):
+    import flatnr.core.timeout as tm
+
+    class SlowTimeout(DerivationTimeout):
+        def __init__(self, *args):
+            _spin(0.3)                    # the owner's own except clause takes a while
+            super().__init__(*args)
+    monkeypatch.setattr(tm, "DerivationTimeout", SlowTimeout)
+    with pytest.raises(SlowTimeout):
+        with time_limit(0.05, "outer"):
+            _spin(2.0)

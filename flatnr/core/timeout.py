@@ -1,18 +1,38 @@
-"""Wall-clock limits for symbolic work.
+"""Wall-clock limits for symbolic work, without races.
 
-sympy is pure Python, so an interval timer that raises in the main thread
-interrupts any step of it. Limits nest: an inner limit never extends an outer
-one. Outside the main thread (where signals are unavailable) the limit is not
-enforced; the CLI always runs derivations in the main thread.
+sympy is pure Python, so an interval timer whose SIGALRM handler raises in the
+main thread interrupts any step of it.  Limits nest: an inner limit never
+extends an outer one.  Outside the main thread (where signals are
+unavailable) the limit is not enforced; the CLI runs derivations in the main
+thread.
+
+What makes it race-free:
+
+* the handler blocks SIGALRM before it raises :class:`_Expired`, so no second
+  expiry can land while the first one unwinds the stack (through ``finally``
+  blocks, ``__exit__`` methods, or the catcher's own ``except`` clause);
+* the catcher that owns the expired deadline retires it and unblocks the
+  signal; a catcher that does not own it re-raises, signal still blocked;
+* bookkeeping (arming, retiring, restoring the previous handler) runs with
+  SIGALRM blocked, and the previous handler is restored only after the timer
+  is disarmed and any pending SIGALRM has been consumed, so the default
+  action ("Alarm clock") can never end the process;
+* an expiry raised where Python drops exceptions (a gc callback, a
+  destructor) reaches :data:`sys.unraisablehook`; the hook installed while a
+  limit is active unblocks the signal and re-arms the timer at once, so the
+  block is still ended.
 """
 from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
 import time
 
 from flatnr.core.errors import DerivationTimeout
+
+__all__ = ["time_limit", "attempt", "SAFETY_SECONDS"]
 
 
 class _Expired(BaseException):
@@ -23,6 +43,19 @@ class _Expired(BaseException):
 
 
 _deadlines: list[tuple[float, object]] = []
+_saved: dict = {}          # the handler and unraisable hook in force before the first limit
+_flight: list = [None]     # the token whose expiry is propagating (SIGALRM stays blocked meanwhile)
+_SIGALRM = {signal.SIGALRM}
+#: re-delivery delay after an expiry was dropped as unraisable [s]
+REDELIVER = 1e-3
+
+
+def _block() -> None:
+    signal.pthread_sigmask(signal.SIG_BLOCK, _SIGALRM)
+
+
+def _unblock() -> None:
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGALRM)
 
 
 def _arm() -> None:
@@ -36,12 +69,58 @@ def _arm() -> None:
 def _handler(signum, frame):  # pragma: no cover - timing dependent
     now = time.monotonic()
     expired = [t for d, t in _deadlines if d <= now + 1e-4]
-    if expired:
-        # fire again soon: an exception raised while Python runs a gc callback or a destructor is
-        # printed and dropped, and the expired block would otherwise run on without a limit
-        signal.setitimer(signal.ITIMER_REAL, 0.05)
-        raise _Expired(expired[0])
-    _arm()
+    if not expired:
+        _arm()
+        return
+    _block()                           # no second expiry until the owner has retired this one
+    _flight[0] = expired[0]
+    raise _Expired(expired[0])
+
+
+def _unraisable(info):  # pragma: no cover - timing dependent
+    if isinstance(info.exc_value, _Expired) and _deadlines:
+        _flight[0] = None              # dropped: deliver it again as soon as Python can raise
+        signal.setitimer(signal.ITIMER_REAL, REDELIVER)
+        _unblock()
+        return
+    _saved.get("hook", sys.__unraisablehook__)(info)
+
+
+def _install() -> None:
+    """First limit: our handler and unraisable hook (SIGALRM blocked by the caller)."""
+    _saved["handler"] = signal.signal(signal.SIGALRM, _handler)
+    _saved["hook"] = sys.unraisablehook
+    sys.unraisablehook = _unraisable
+
+
+def _uninstall() -> None:
+    """Last limit gone: timer off, a pending SIGALRM consumed, the previous handler and hook back."""
+    signal.setitimer(signal.ITIMER_REAL, 0)
+    while signal.SIGALRM in signal.sigpending():
+        signal.sigtimedwait(_SIGALRM, 0)
+    signal.signal(signal.SIGALRM, _saved.pop("handler", signal.SIG_DFL))
+    if sys.unraisablehook is _unraisable:
+        sys.unraisablehook = _saved.pop("hook", sys.__unraisablehook__)
+
+
+def _retire(token: object) -> None:
+    """Remove ``token``'s deadline (idempotent) and re-arm for the others.
+
+    While another limit's expiry is propagating (an inner block unwinding on an outer expiry),
+    SIGALRM stays blocked and the timer is not re-armed: that expiry's owner does it.
+    """
+    _block()
+    _deadlines[:] = [(d, t) for d, t in _deadlines if t is not token]
+    if _flight[0] is token:
+        _flight[0] = None
+    if _flight[0] is not None and any(t is _flight[0] for _, t in _deadlines):
+        return
+    _flight[0] = None
+    if _deadlines:
+        _arm()
+    elif "handler" in _saved:
+        _uninstall()
+    _unblock()
 
 
 @contextlib.contextmanager
@@ -51,16 +130,26 @@ def _limit(seconds: float | None):
         yield None
         return
     token = object()
-    previous = signal.signal(signal.SIGALRM, _handler)
-    _deadlines.append((time.monotonic() + seconds, token))
-    _arm()
+    _block()
+    try:
+        if not _deadlines:
+            _install()
+        _deadlines.append((time.monotonic() + seconds, token))
+        _arm()
+    finally:
+        _unblock()
     try:
         yield token
     finally:
-        _deadlines[:] = [(d, t) for d, t in _deadlines if t is not token]
-        _arm()
-        if not _deadlines:
-            signal.signal(signal.SIGALRM, previous)
+        _retire(token)
+
+
+def _owned(exc: _Expired, token) -> bool:
+    """True when ``exc`` is this limit's expiry (retired here); otherwise the caller re-raises it."""
+    if token is None or exc.token is not token:
+        return False
+    _retire(token)
+    return True
 
 
 @contextlib.contextmanager
@@ -70,7 +159,7 @@ def time_limit(seconds: float | None, what: str = "derivation"):
         try:
             yield
         except _Expired as exc:
-            if token is None or exc.token is not token:
+            if not _owned(exc, token):
                 raise
             raise DerivationTimeout(what, seconds) from None
 
@@ -92,6 +181,6 @@ def attempt(seconds: float, fn, *args, default=None, **kwargs):
         try:
             return fn(*args, **kwargs)
         except _Expired as exc:
-            if token is None or exc.token is not token:
+            if not _owned(exc, token):
                 raise
             return default
