@@ -110,10 +110,8 @@ def compare(tmp, name):
     _compile(folder, ["generic_harness.c", f"{name}_controller.c", f"{name}_casadi.c", f"-DCTRL={name}", f'-DCTRL_HEADER="{name}_controller.h"'], "bench")
     c_ns = float(subprocess.run(["./bench", "200"], cwd=folder, check=True, capture_output=True,
                                 text=True).stdout.split()[0])
-    pyfolder = os.path.join(tmp, name + "_py")
-    os.makedirs(pyfolder)
-    generate(model, "python", pyfolder)
-    spec = importlib.util.spec_from_file_location(f"{name}_controller", os.path.join(pyfolder, f"{name}_controller.py"))
+    generate(model, "python", folder)     # the binding joins the C tree (as in codegen/<name>/) and compiles it
+    spec = importlib.util.spec_from_file_location(f"{name}_controller", os.path.join(folder, f"{name}_controller.py"))
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     module.Controller().step_status(X[0], R[0])           # builds the shared library once

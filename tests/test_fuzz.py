@@ -1,6 +1,6 @@
 """Fuzzing the generated C controllers under AddressSanitizer and UndefinedBehaviorSanitizer.
 
-tests/fuzz/fuzz_controller.c drives each controller in codegen/ with random states and
+tests/fuzz/fuzz_controller.c drives each controller in codegen/<name>/ with random states and
 references (ordinary, huge, denormal, NaN, +-Inf) and checks finite inputs, the documented
 hold on a non-zero status, no heap allocation in the step, and two non-interfering
 instances. The default run fuzzes the unicycle with 1e5 inputs; the slow run every bundled
@@ -14,7 +14,9 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DRIVER = os.path.join(ROOT, "tests", "fuzz", "fuzz_controller.c")
-NAMES = sorted(d for d in os.listdir(os.path.join(ROOT, "codegen")) if os.path.isdir(os.path.join(ROOT, "codegen", d)))
+#: every generated controller: codegen/<name>/ holds its C library once
+NAMES = sorted(d for d in os.listdir(os.path.join(ROOT, "codegen"))
+               if os.path.isfile(os.path.join(ROOT, "codegen", d, f"{d}_controller.h")))
 FLAGS = ["-std=c99", "-O1", "-g", "-Wall", "-Wextra", "-Werror", "-fsanitize=address,undefined",
          "-fno-sanitize-recover=all", "-fno-omit-frame-pointer",
          "-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc"]
@@ -23,7 +25,7 @@ pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
 
 def _fuzz(name: str, tmp_path, n: int) -> str:
-    src = os.path.join(ROOT, "codegen", name, "c")
+    src = os.path.join(ROOT, "codegen", name)
     exe = tmp_path / f"fuzz_{name}"
     cmd = ["gcc", *FLAGS, f"-DCTRL={name}", f"-DCTRL_UPPER={name.upper()}", f'-DCTRL_HEADER="{name}_controller.h"',
            f"-I{src}", "-o", str(exe), DRIVER, os.path.join(src, f"{name}_controller.c"),
@@ -34,6 +36,12 @@ def _fuzz(name: str, tmp_path, n: int) -> str:
     assert run.returncode == 0, run.stdout + run.stderr
     assert "runtime error" not in run.stderr and "ERROR: AddressSanitizer" not in run.stderr
     return run.stdout
+
+
+def test_every_generated_controller_is_fuzzed():
+    import json
+    with open(os.path.join(ROOT, "codegen", "index.json"), encoding="utf-8") as handle:
+        assert NAMES == sorted(json.load(handle)["models"])
 
 
 def test_fuzz_unicycle(tmp_path):
@@ -49,7 +57,7 @@ def test_fuzz_every_controller_a_million_times(name, tmp_path):
 def test_the_driver_catches_a_broken_controller(tmp_path):
     """A controller that emits NaN on a failed step must be caught (the harness can fail)."""
     src = tmp_path / "src"
-    shutil.copytree(os.path.join(ROOT, "codegen", "unicycle", "c"), src)
+    shutil.copytree(os.path.join(ROOT, "codegen", "unicycle"), src)
     c = (src / "unicycle_controller.c").read_text()
     broken = c.replace("        unicycle_hold(ctrl, u);\n        return code;", "        if (u) u[0] = NAN;\n        return code;")
     assert broken != c
