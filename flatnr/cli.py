@@ -13,6 +13,7 @@ import sys
 
 from flatnr.core.version import __version__
 from flatnr.core.errors import DerivationTimeout, FlatnrError
+from flatnr.core.lawnames import law_names
 
 
 def _positive(text: str) -> float:
@@ -60,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
                                         "plots (root locus, stable (alpha, T) region, closed-loop response). "
                                         "Exit 0 when the chosen point is stable, 1 when it is not, 2 for bad input.")
     report.add_argument("model", help="model file (.toml)")
-    _controller_options(report)
+    _controller_options(report, "report")
     report.add_argument("--format", choices=("md", "html", "tex", "json"), default="md")
     report.add_argument("--out", help="write to this file instead of standard output")
     report.add_argument("--force", action="store_true", help="overwrite a file flatnr did not generate")
@@ -72,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
                                        "to --out (.csv for pandas, .npz for numpy); --plot draws the numeric map "
                                        "with the symbolic boundary. Exit 0 on success, 2 for bad input.")
     sweep.add_argument("model", help="model file (.toml)")
-    sweep.add_argument("--law", choices=LAW_CHOICES)
+    _law_option(sweep, "sweep")
     sweep.add_argument("--alpha", required=True, help="LO:HI:N, e.g. 1:100:50")
     sweep.add_argument("--horizon", required=True, help="LO:HI:N, e.g. 0.05:1:40")
     sweep.add_argument("--ic-samples", type=int, default=1, help="initial conditions per cell (default 1)")
@@ -91,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
                                         "transient, settling time, input saturation and a verdict. Exit 0 when the "
                                         "error converges or stays bounded, 1 when it diverges, 2 for bad input.")
     verify.add_argument("model", help="model file (.toml)")
-    _controller_options(verify)
+    _controller_options(verify, "verify")
     verify.add_argument("--reference", default="circle",
                         help="circle, lemniscate, lane_change, step, or FILE.csv (t plus one column per output)")
     verify.add_argument("--duration", type=_positive, help="simulated seconds (default 20, or the CSV's length)")
@@ -106,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
                                         "saturation; print RMSE and verdict per condition. Exit 0 when the nominal "
                                         "loop does not diverge, 1 when it does, 2 for bad input.")
     robust.add_argument("model", help="model file (.toml)")
-    robust.add_argument("--law", choices=LAW_CHOICES)
+    _law_option(robust, "robustness")
     robust.add_argument("--reference", help="as for flatnr verify (default: the first of circle, lemniscate, "
                                             "lane_change, step on which the nominal loop does not diverge)")
     robust.add_argument("--duration", type=_positive, default=20.0, help="simulated seconds (default 20)")
@@ -121,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      "(default codegen/); --check writes nothing and exits 1 if anything is stale.")
     gen.add_argument("model", nargs="?", help="model file (.toml); omit with --all")
     gen.add_argument("--target", choices=("c", "python"), help="what to generate (not with --all)")
-    _controller_options(gen)
+    _controller_options(gen, "codegen")
     gen.add_argument("--out", help="output folder (default codegen with --all)")
     gen.add_argument("--all", action="store_true", help="every model of --models with its default controller")
     gen.add_argument("--models", default="models", help="folder of model files for --all (default models)")
@@ -302,12 +303,15 @@ def _sweep(args) -> int:
     return 0
 
 
-LAW_CHOICES = ("dnrc", "snrc", "predictor", "predictor_ff")
+def _law_option(parser: argparse.ArgumentParser, command: str) -> None:
+    """--law with the laws ``command`` supports (flatnr.core.lawnames, the one law table)."""
+    parser.add_argument("--law", choices=law_names(command),
+                        help="control law (default: the model's [controller] law)")
 
 
-def _controller_options(parser: argparse.ArgumentParser) -> None:
+def _controller_options(parser: argparse.ArgumentParser, command: str) -> None:
     """--law, --alpha, --horizon, --dt: the controller point, overriding the model's [controller]."""
-    parser.add_argument("--law", choices=LAW_CHOICES, help="control law (default: the model's [controller] law)")
+    _law_option(parser, command)
     parser.add_argument("--alpha", type=_alphas, help="speedup: one value, or one per output separated by commas")
     parser.add_argument("--horizon", type=_positive, help="prediction horizon T [s]")
     parser.add_argument("--dt", type=_positive, help="controller step [s]")
@@ -348,19 +352,18 @@ def _report(args) -> int:
         if not is_ours(args.out):        # fail before the (long) analysis
             raise FlatnrError(f"{args.out}: not generated by flatnr; refusing to overwrite it "
                               "(choose another --out or pass --force)")
-    data = report_data(model, law=args.law, alpha=args.alpha, horizon=args.horizon, dt=args.dt,
-                       plots=args.format == "html", timeout=args.timeout)
+    report = report_data(model, law=args.law, alpha=args.alpha, horizon=args.horizon, dt=args.dt,
+                         plots=args.format == "html", timeout=args.timeout)
     if args.format == "json":
-        text = json.dumps(_json_safe({k: v for k, v in data.items() if k != "plots"}), indent=2,
-                          sort_keys=True) + "\n"
+        text = json.dumps(_json_safe(report.to_dict(plots=False)), indent=2, sort_keys=True) + "\n"
     else:
-        text = render_report(_json_safe(data), args.format)
+        text = render_report(_json_safe(report.to_dict()), args.format)
     if args.out:
         write_generated(args.out, text, force=args.force)
         print(f"wrote {args.out}", file=sys.stderr)
     else:
         sys.stdout.write(text)
-    return 0 if data["verdict"]["stable"] else 1
+    return 0 if report.verdict.stable else 1
 
 
 def _proofs(args) -> int:

@@ -272,3 +272,16 @@ def test_every_writing_command_rejects_every_bad_model(capsys, tmp_path, command
         assert path in err and "Traceback" not in stdout + err, (name, err)
         assert list(out.iterdir()) == [], (name, list(out.iterdir()))
         assert elapsed < time_limit(TIME_LIMIT), (name, elapsed)
+
+
+@pytest.mark.parametrize("command", [["report"], ["verify"], ["robustness"],
+                                     ["codegen", "--target", "c", "--out", "{out}"],
+                                     ["sweep", "--alpha", "1:10:2", "--horizon", "0.1:1:2"]])
+def test_a_law_some_command_cannot_run_is_refused_at_load_time_by_every_command(capsys, tmp_path, command):
+    """koopman runs in verify and robustness only (flatnr.core.lawnames): no model file may name it, even
+    for those two, so that a file's law works in every command that takes it."""
+    path = str(BAD / "koopman_law.toml")
+    code, stdout, err, _ = run_in_process(capsys, [command[0], path] + [a.format(out=tmp_path) for a in command[1:]])
+    assert (code, stdout) == (2, "")
+    assert f"{path}: controller.law (line 13): the koopman law cannot be named in a model file" in err
+    assert "choose one of dnrc, snrc, predictor, predictor_ff" in err and "Traceback" not in err

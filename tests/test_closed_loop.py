@@ -20,7 +20,7 @@ from flatnr.sim.closed_loop import (
 from flatnr.control.laws import law_from_model
 from flatnr.core.plant import reference_start
 from flatnr.reference.references import Circle, make_reference
-from flatnr.sim.simulate import simulate
+from flatnr.sim.simulate import Simulation, simulate
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
@@ -39,7 +39,8 @@ def test_law_controller_reproduces_simulate(unicycle):
     ctrl = LawController(law)
     assert isinstance(ctrl, Controller)
     out = run(model, ctrl, x0, u0, ref.value, ref.rate, 10.0, law.defaults["dt"])
-    assert isinstance(out, ClosedLoopRun) and not out.diverged
+    assert isinstance(out, ClosedLoopRun) and isinstance(out, Simulation) and not out.diverged
+    assert out.z.shape == sim.z.shape and np.max(np.abs(out.z - sim.z)) < 1e-8 and np.all(out.status == 0)
     assert out.t.shape == sim.t.shape and out.u.shape == sim.u.shape
     assert np.max(np.abs(out.x - sim.x)) < 1e-8
     assert np.max(np.abs(out.u - sim.u)) < 1e-8
@@ -104,6 +105,23 @@ def test_divergence_stops_the_run():
     assert np.all(np.isfinite(out.x[:k])) and np.all(np.isnan(out.x[k:]))
     assert np.all(np.isnan(out.y[k:])) and np.all(np.isnan(out.u[k:]))
     assert rmse(out) == float("inf")
+    assert np.all(out.status[:k - 1] == 0) and np.all(out.status[k - 1:] == -1)     # the failed step on
+
+
+def test_a_nan_from_the_controller_ends_the_run_even_when_saturated():
+    model = flatnr.load_model(MODELS / "double_integrator.toml")
+
+    class Broken:
+        def reset(self, x0, u0):
+            self.k = 0
+
+        def update(self, t, x, ref_fn, rate_fn=None):
+            self.k += 1
+            return np.array([np.nan if self.k == 3 else 0.1])
+
+    ref = lambda t: np.zeros((np.size(t), 1))
+    out = run(model, Broken(), np.zeros(model.n), np.zeros(model.m), ref, None, 0.1, 0.01, saturate=True)
+    assert out.diverged and out.diverged_at == pytest.approx(0.03) and out.status.tolist()[:4] == [0, 0, -1, -1]
 
 
 def test_saturation_clips_what_the_plant_receives():
@@ -120,6 +138,12 @@ def test_saturation_clips_what_the_plant_receives():
     ref = lambda t: np.zeros((np.size(t), 1))
     out = run(model, Big(), np.zeros(model.n), np.zeros(model.m), ref, None, 0.1, 0.01, saturate=True)
     assert np.all(out.u == 10 * hi) and np.all(out.u_applied == hi)
+    late = run(model, Big(), np.zeros(model.n), np.array([0.5 * hi]), ref, None, 0.1, 0.01,
+               actuator_limits=([-hi], [0.8 * hi]), input_delay=1)
+    assert late.u_applied[0] == 0.5 * hi and np.all(late.u_applied[1:] == 0.8 * hi)      # u0, then clipped u
+    with pytest.raises(ValueError, match="not both"):
+        run(model, Big(), np.zeros(model.n), np.zeros(model.m), ref, None, 0.1, 0.01, saturate=True,
+            actuator_limits=([-1], [1]))
 
 
 def test_bad_arguments():
@@ -127,6 +151,8 @@ def test_bad_arguments():
     ref = lambda t: np.zeros((np.size(t), 1))
     with pytest.raises(ValueError):
         run(model, _Runaway(), np.zeros(model.n), np.zeros(model.m), ref, None, 0.001, 0.01)
+    with pytest.raises(ValueError, match="input_delay"):
+        run(model, _Runaway(), np.zeros(model.n), np.zeros(model.m), ref, None, 0.1, 0.01, input_delay=2)
 
 
 @pytest.mark.slow

@@ -6,6 +6,7 @@ from conftest import time_limit
 import time
 import pytest
 import sympy
+from flatnr.core.lawnames import MODEL_FILE_LAWS
 from flatnr.core.loader import load_model
 from flatnr.core.model import Model
 
@@ -381,12 +382,22 @@ def test_unknown_assumptions_key(tmp_path):
 
 def test_unknown_law(tmp_path):
     problem = check(tmp_path, sub('law = "dnrc"', 'law = "pid"'), "controller.law", "unknown law 'pid'")
-    assert "dnrc, snrc, predictor, predictor_ff, koopman" in problem.message
+    assert problem.message.endswith("choose one of dnrc, snrc, predictor, predictor_ff")
 
 
-@pytest.mark.parametrize("law", ["dnrc", "snrc", "predictor", "predictor_ff", "koopman"])
-def test_every_law_accepted(tmp_path, law):
+@pytest.mark.parametrize("law", MODEL_FILE_LAWS)
+def test_every_model_file_law_accepted(tmp_path, law):
     assert load_model(write(tmp_path, sub('law = "dnrc"', f'law = "{law}"'))).controller.law == law
+
+
+@pytest.mark.parametrize("law", ["koopman", "linearised"])
+def test_laws_some_commands_cannot_run_are_refused(tmp_path, law):
+    # flatnr.core.lawnames: verify and robustness run them (--law), sweep, report and codegen do not
+    problem = check(tmp_path, sub('law = "dnrc"', f'law = "{law}"'), "controller.law",
+                    f"the {law} law cannot be named in a model file")
+    assert "choose one of dnrc, snrc, predictor, predictor_ff" in problem.message
+    assert "`flatnr verify` and `flatnr robustness`" in problem.message and f"--law {law}" in problem.message
+    assert "(line " in problem.key
 
 
 def test_unknown_controller_key(tmp_path):

@@ -1,12 +1,20 @@
 """flatnr report: the data, the verdict at the chosen point, the CLI contract."""
 import json
+import math
 import os
+from dataclasses import fields, replace
+from types import SimpleNamespace
 
 import pytest
+import sympy
 
 import flatnr
-from flatnr.cli import main
-from flatnr.analysis.report import ReportError, report_data
+from flatnr.cli import _json_safe, main
+from flatnr.analysis.report import (ChannelReport, LocalReport, Report, ReportError, Verdict, channel_report,
+                                    report_data)
+from flatnr.artifacts.proofs import channel_entry
+from flatnr.artifacts.render import render_report
+from flatnr.stability.nrpoly import analyse_channel, dnrc_stable
 
 
 @pytest.fixture(scope="module")
@@ -32,20 +40,20 @@ def test_json_schema_and_exact_facts(unicycle, capsys):
 def test_verdict_flips_at_the_exact_threshold(unicycle, alpha, stable):
     # r = 2: DNRC is Hurwitz iff alpha T > 1
     d = report_data(unicycle, law="dnrc", alpha=alpha, horizon=0.2, dt=0.001, plots=False)
-    assert d["verdict"]["stable"] is stable
-    assert d["local"]["stable"] is stable          # the nonlinear loop agrees
+    assert d.verdict.stable is stable
+    assert d.local.stable is stable          # the nonlinear loop agrees
 
 
 def test_order_four_channels_report_the_radical_threshold():
     d = report_data(flatnr.load_model("models/pvtol.toml"), plots=False)
-    assert d["channels"][0]["dnrc"]["beta_threshold_exact"] == "3 + 2*sqrt(3)"
-    assert d["verdict"]["stable"] is True
+    assert d.channels[0].dnrc.beta_threshold_exact == "3 + 2*sqrt(3)"
+    assert d.verdict.stable is True
 
 
 def test_linear_plant_section():
     d = report_data(flatnr.load_model("models/double_integrator.toml"), law="predictor", plots=False)
-    assert d["linear"] is True and d["linear_loop"]["stable"] is True
-    assert d["lyapunov"]["proved"] is True
+    assert d.linear is True and d.linear_loop.stable is True
+    assert d.lyapunov.proved is True
 
 
 def test_exit_codes(capsys, tmp_path):
@@ -73,6 +81,111 @@ def test_html_is_self_contained_and_output_is_protected(tmp_path, capsys):
     assert main(["report", "models/unicycle.toml", "--out", str(out)]) == 0     # ours: replaced
 
 
-def test_report_error_is_a_model_error(unicycle):
-    with pytest.raises(ReportError, match="covers the laws"):
-        report_data(unicycle, law="koopman")
+@pytest.mark.parametrize("law", ["koopman", "linearised", "pid"])
+def test_report_error_is_a_model_error(unicycle, law):
+    with pytest.raises(ReportError, match="choose one of dnrc, snrc, predictor, predictor_ff$") as info:
+        report_data(unicycle, law=law)
+    assert info.value.problems[0].key == "controller.law / --law"
+    if law != "pid":
+        assert f"`flatnr report` does not support the {law} law" in str(info.value)
+
+
+# ------------------------------------------------------------------ the typed report and its dict
+
+#: the keys of every section of the dict (the --format json schema)
+SCHEMA = {
+    None: {"generated_by", "version", "model", "source", "description", "flat", "reason", "linear", "channels",
+           "linear_loop", "local", "lyapunov", "law_description", "verdict"},
+    "verdict": {"law", "alpha", "alphas", "horizon", "dt", "stable", "basis"},
+    "local": {"kind", "description", "point", "eigenvalues", "predicted", "predicted_label", "max_mismatch",
+              "spectral_radius", "dead_modes", "stable"},
+    "lyapunov": {"statement_latex", "proved", "note", "numeric_residual", "nu1", "nu2", "bound", "alpha"},
+    "linear_loop": {"source", "phi_latex", "char_poly_latex", "Q_latex", "P0_latex", "alpha_stable",
+                    "alpha_threshold", "alpha_threshold_latex", "conditions_latex", "stable"},
+    "channel": {"output", "order", "definition_latex", "alpha", "beta", "stable", "snrc", "dnrc"},
+    "snrc": {"char_poly", "char_poly_latex", "hurwitz", "routh_latex"},
+    "dnrc": {"char_poly", "char_poly_latex", "conditions", "conditions_latex", "beta_threshold",
+             "beta_threshold_exact", "beta_threshold_latex", "stable_set_latex", "alpha_stable", "Q_latex",
+             "P0_latex", "routh_latex"},
+}
+
+
+@pytest.fixture(scope="module")
+def di_predictor():
+    return report_data(flatnr.load_model("models/double_integrator.toml"), law="predictor", plots=False)
+
+
+def test_the_report_is_typed_and_frozen(di_predictor):
+    r = di_predictor
+    assert isinstance(r, Report) and isinstance(r.verdict, Verdict) and isinstance(r.local, LocalReport)
+    assert all(isinstance(c, ChannelReport) for c in r.channels) and r.channels[0].order == 2
+    assert r.verdict.alphas == (20.0,) and r.verdict.alpha == 20.0 and r.plots is None
+    with pytest.raises(AttributeError):
+        r.verdict.stable = False
+
+
+def test_to_dict_is_plain_json_with_the_documented_keys(di_predictor):
+    d = di_predictor.to_dict(plots=False)
+    assert json.loads(json.dumps(d)) == d                  # lists and dicts only: no tuples, no records
+    assert set(d) == SCHEMA[None] and "plots" in di_predictor.to_dict()
+    for key in ("verdict", "local", "lyapunov", "linear_loop"):
+        assert set(d[key]) == SCHEMA[key], key
+    ch = d["channels"][0]
+    assert set(ch) == SCHEMA["channel"] and set(ch["snrc"]) == SCHEMA["snrc"] and set(ch["dnrc"]) == SCHEMA["dnrc"]
+    assert d["local"]["point"] == [["p", 0.0], ["w", 0.0], ["a", 0.0]]
+    assert all(len(pair) == 2 and isinstance(pair, list) for pair in d["local"]["eigenvalues"])
+    for record in (di_predictor, di_predictor.verdict, di_predictor.local, di_predictor.lyapunov):
+        assert [f.name for f in fields(record)] == [k for k in record.to_dict()], type(record).__name__
+
+
+def test_the_cli_json_is_to_dict(capsys, di_predictor):
+    assert main(["report", "models/double_integrator.toml", "--law", "predictor", "--format", "json"]) == 0
+    expected = json.dumps(_json_safe(di_predictor.to_dict(plots=False)), indent=2, sort_keys=True) + "\n"
+    assert capsys.readouterr().out == expected
+
+
+def test_render_takes_the_report_or_its_dict(di_predictor):
+    assert render_report(di_predictor, "md") == render_report(di_predictor.to_dict(), "md")
+
+
+def test_a_failed_linear_loop_keeps_its_short_form():
+    from flatnr.analysis.report import LinearLoopReport
+    assert LinearLoopReport("exact matrices", stable=False, error="singular").to_dict() == {
+        "error": "singular", "stable": False, "source": "exact matrices"}
+
+
+# ------------------------------------------------------------------ one stability rule (report and proofs)
+
+def _boundary_cases():
+    """(channel analysis, beta) at and next to every DNRC threshold, and inside a bounded stable interval."""
+    cases = []
+    for r in (1, 2, 3, 4, 5):
+        ch = analyse_channel(r)
+        thr = ch.beta_threshold
+        for b in ([1.0] if thr is None else [thr, math.nextafter(thr, 0), math.nextafter(thr, math.inf), 2 * thr]):
+            if b > 0:
+                cases.append((ch, b))
+    # a stable set bounded above (not a threshold): a float rule `beta > threshold` disagrees inside (1, 2)
+    bounded = sympy.Union(sympy.Interval.open(1, 2), sympy.Interval.open(3, sympy.oo))
+    two = replace(analyse_channel(2), stable_set=bounded,
+                  beta_threshold_exact=sympy.Integer(3), beta_threshold=3.0)
+    cases += [(two, b) for b in (1.0, 1.5, 2.0, 2.5, 3.0, 3.5)]
+    return cases
+
+
+@pytest.mark.parametrize("ch, beta", _boundary_cases())
+def test_report_and_proofs_judge_dnrc_by_the_same_rule(ch, beta):
+    c = SimpleNamespace(name="y", order=ch.r, output=SimpleNamespace(expr=sympy.Symbol("p")))
+    expected = dnrc_stable(ch, beta)
+    assert channel_report(c, ch, beta, 1.0, "dnrc").stable is expected
+    assert channel_entry(c, ch, beta, 1.0, "dnrc")["stable"] is expected
+    assert channel_entry(c, ch, beta, 1.0, "predictor")["stable"] is expected     # proofs judge DNRC then too
+    assert channel_report(c, ch, beta, 1.0, "snrc").stable is channel_entry(c, ch, beta, 1.0, "snrc")["stable"]
+
+
+def test_dnrc_stable_is_the_exact_set_rule():
+    four = analyse_channel(4)                      # (3 + 2 sqrt(3), oo)
+    thr = four.beta_threshold                      # 6.464101615137754 < 3 + 2 sqrt(3)
+    assert dnrc_stable(four, thr) is False and dnrc_stable(four, math.nextafter(thr, math.inf)) is True
+    assert dnrc_stable(four, 3 + 2 * sympy.sqrt(3)) is False and dnrc_stable(four, sympy.Integer(7)) is True
+    assert dnrc_stable(analyse_channel(2), 1.0) is False and dnrc_stable(analyse_channel(5), 100.0) is False

@@ -45,6 +45,9 @@ def test_divergence_is_reported_not_raised(capfd):
     flat = lambda t: np.tile([0.1, -2.7], (len(t), 1))      # noqa: E731
     sim = simulate(law, [0, 3, 0, 0, 0, 0], [0, 0], flat, 3.0, alpha=8.0)   # alpha T below the r=4 threshold
     assert (sim.status == -1).any() or not np.isfinite(sim.x).all() or np.abs(sim.x).max() > 1e3
+    if sim.diverged:                                     # the state is missing from the end of the failed step
+        k = int(np.flatnonzero(sim.status == -1)[0])
+        assert sim.diverged_at == sim.t[k + 1] and np.isnan(sim.x[k + 1:]).all() and sim.rmse() == np.inf
     out = capfd.readouterr()
     assert "Function" not in out.out + out.err           # CasADi's diagnostics are silenced
 

@@ -1,8 +1,10 @@
 """Local stability of the sampled nonlinear closed loop (plant + controller state).
 
 The loop as implemented -- the original plant integrated over ``dt`` with
-the input held, the controller's discrete step -- is a map
-``s_{k+1} = G(s_k, ref_k)`` on ``s = [x; z]``.  Linearised at an equilibrium
+the input held, the controller's discrete step; the step of
+:class:`flatnr.sim.loop.SampledLoop` that the simulations run, here without
+noise, delay or actuator limits -- is a map ``s_{k+1} = G(s_k, ref_k)`` on
+``s = [x; z]``.  Linearised at an equilibrium
 (or along a reference, see below) its Jacobian's eigenvalues ``mu`` decide
 local stability (``|mu| < 1``); ``log(mu)/dt`` are the equivalent
 continuous-time poles, compared with the linear prediction:
@@ -36,6 +38,7 @@ from scipy.optimize import linear_sum_assignment
 
 from flatnr.control.laws import Law
 from flatnr.core.plant import find_equilibrium, linearisation, output_function, plant_step, reference_start, zoh_matrices
+from flatnr.sim.loop import SampledLoop, no_limits
 
 __all__ = ["LocalStability", "local_stability", "flat_prediction", "predictor_prediction",
            "predictor_gains", "phi_eigenvalues"]
@@ -67,17 +70,25 @@ class LocalStability:
         return float(np.max(np.abs(self.multipliers))) if self.multipliers.size else 0.0
 
 
-def _closed_loop_map(law: Law, dt: float):
+def _closed_loop_map(law: Law, dt: float) -> ca.Function:
+    """``G(s, ref, p, alpha, T) -> (s_next, dG/ds)`` on ``s = [x; z]``.
+
+    The loop's step (:class:`flatnr.sim.loop.SampledLoop`, the plant by CVODES) without
+    noise, delay or actuator limits, controller and plant at the same parameters ``p``.
+    With the delay off the held last input ``u_prev`` does not enter the step, so the
+    map is restricted to ``[x; z]`` (``u_prev`` fixed at 0).
+    """
     model = law.model
-    plant = plant_step(model, dt)
-    s = ca.MX.sym("s", model.n + law.nz)
+    loop = SampledLoop(law, plant_step(model, dt), dt)
+    nxz = loop.nx + loop.nz
+    s = ca.MX.sym("s", nxz)
     ref = ca.MX.sym("ref", law.step.size1_in(2))
     p = ca.MX.sym("p", law.step.size1_in(3))
     a = ca.MX.sym("a", law.step.size1_in(4))
     T = ca.MX.sym("T")
-    xk, zk = s[:model.n], s[model.n:]
-    z_next, u, _ = law.step(zk, xk, ref, p, a, T, dt, law.umin, law.umax)
-    nxt = ca.vertcat(plant(xk, u, p), z_next)
+    lo, hi = no_limits(loop.m)
+    full, _ = loop.expressions(ca.vertcat(s, np.zeros(loop.m)), ref, np.zeros(loop.nx), p, p, a, T, 0.0, lo, hi)
+    nxt = full[:nxz]
     return ca.Function("G", [s, ref, p, a, T], [nxt, ca.jacobian(nxt, s)])
 
 

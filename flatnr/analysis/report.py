@@ -1,15 +1,20 @@
-"""The stability report of one model under one NR law: a plain dict.
+"""The stability report of one model under one NR law: a typed record.
 
-    report_data(model, law=..., alpha=..., horizon=..., dt=...) -> dict
+    report_data(model, law=..., alpha=..., horizon=..., dt=...) -> Report
+    report.to_dict()                                             -> dict
 
-The dict is JSON-serialisable (the ``--format json`` output) and is what the
-jinja2 templates render (:mod:`flatnr.artifacts.render`).  What the verdict
-rests on:
+:class:`Report` and its parts (:class:`ChannelReport`, :class:`LinearLoopReport`,
+:class:`LocalReport`, :class:`LyapunovReport`, :class:`Verdict`) are frozen;
+``to_dict()`` is the plain, JSON-serialisable dict (records as dicts, tuples as
+lists): ``to_dict(plots=False)`` is the ``--format json`` output, and the dict is
+what the jinja2 templates render (:mod:`flatnr.artifacts.render`).  What the
+verdict rests on:
 
 * ``dnrc`` / ``snrc`` on a flat model: the exact per-channel conditions
   (:mod:`flatnr.stability.nrpoly`, ``beta_i = alpha_i T`` tested against the exact stable
-  set), and the sampled nonlinear loop linearised at an equilibrium or along
-  a reference (:mod:`flatnr.analysis.local`), which also catches a too large ``dt``;
+  set by :func:`flatnr.stability.nrpoly.dnrc_stable`, the rule of the proofs too), and the
+  sampled nonlinear loop linearised at an equilibrium or along a reference
+  (:mod:`flatnr.analysis.local`), which also catches a too large ``dt``;
 * ``predictor`` / ``predictor_ff``: for a linear plant the exact
   ``Phi_alpha`` of :func:`flatnr.stability.nrpoly.linear_nr_loop` (Routh-Hurwitz at the
   chosen ``alpha``, ``T``) and the sampled loop; for a nonlinear plant the
@@ -17,6 +22,8 @@ rests on:
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
 
 import numpy as np
 import sympy
@@ -24,60 +31,209 @@ import sympy
 from flatnr.core.version import __version__
 from flatnr.core.errors import ModelError, Problem
 from flatnr.flat.derive import FlatTransform, derive_transform
-from flatnr.control.laws import LAWS, law_from_model
+from flatnr.control.registry import build_law
+from flatnr.core.lawnames import command_problem
 from flatnr.core.plant import linearisation, output_function, parameter_vector, plant_step
 from flatnr.analysis.local import (flat_prediction, local_stability, phi_eigenvalues, predictor_gains,
                     predictor_prediction)
 from flatnr.core.loader import exact_number
 from flatnr.analysis.lyapunov import error_bound, lyapunov_certificate
 from flatnr.core.model import Model
-from flatnr.stability.nrpoly import alpha as ALPHA, analyse_channel, linear_nr_loop, set_intervals
+from flatnr.stability.nrpoly import (ChannelStability, alpha as ALPHA, analyse_channel, dnrc_stable, linear_nr_loop,
+                                    set_intervals)
 from flatnr.stability.routh import is_hurwitz
 from flatnr.stability.routh_format import routh_latex
 from flatnr.sim.simulate import simulate
 from flatnr.core.timeout import attempt
 
-__all__ = ["report_data", "ReportError"]
+__all__ = ["report_data", "ReportError", "Report", "ChannelReport", "SnrcFacts", "DnrcFacts", "LinearLoopReport",
+           "LocalReport", "LyapunovReport", "Verdict", "channel_report"]
 
 #: time allowed for the exact Phi_alpha of a linearisation (a non-nilpotent A can make it slow)
 LINEARISED_SECONDS = 10.0
-
-REPORT_LAWS = ("dnrc", "snrc", "predictor", "predictor_ff")
 
 
 class ReportError(ModelError):
     """A request the model cannot serve (e.g. a flat law on a non-flat model)."""
 
 
-def _in_set(st: sympy.Set, value: float) -> bool:
-    b = exact_number(value)
-    return any(bool(iv.contains(b)) for iv in set_intervals(st))
+def _plain(value):
+    """The JSON shape of a record's field: records as dicts, tuples as lists (recursively)."""
+    if hasattr(value, "to_dict"):
+        return value.to_dict()
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
 
 
-def _channel_data(c, alpha: float, horizon: float, law: str) -> dict:
-    ch = analyse_channel(c.order)
+class _Record:
+    """``to_dict()`` of a frozen dataclass: its fields in order, :func:`_plain`."""
+
+    def to_dict(self) -> dict:
+        return {f.name: _plain(getattr(self, f.name)) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class SnrcFacts(_Record):
+    """The SNRC polynomial of one channel and its Routh-Hurwitz verdict."""
+
+    char_poly: str
+    char_poly_latex: str
+    hurwitz: bool
+    routh_latex: str
+
+
+@dataclass(frozen=True)
+class DnrcFacts(_Record):
+    """The DNRC polynomial of one channel, its conditions in ``beta`` and its stable set.
+
+    ``beta_threshold*`` are None when no alpha works (no unbounded stable interval).
+    """
+
+    char_poly: str
+    char_poly_latex: str
+    conditions: tuple[str, ...]
+    conditions_latex: tuple[str, ...]
+    beta_threshold: float | None
+    beta_threshold_exact: str | None
+    beta_threshold_latex: str | None
+    stable_set_latex: str
+    alpha_stable: bool
+    Q_latex: str
+    P0_latex: str
+    routh_latex: str
+
+
+@dataclass(frozen=True)
+class ChannelReport(_Record):
+    """One flat channel: ``beta = alpha T`` and its verdict under the law (None: not a flat law)."""
+
+    output: str
+    order: int
+    definition_latex: str
+    alpha: float
+    beta: float
+    stable: bool | None
+    snrc: SnrcFacts
+    dnrc: DnrcFacts
+
+
+@dataclass(frozen=True)
+class LinearLoopReport(_Record):
+    """Exact ``Phi_alpha`` of a linear(ised) plant; only ``source``, ``stable`` and ``error`` when it failed."""
+
+    source: str
+    phi_latex: str = ""
+    char_poly_latex: str = ""
+    Q_latex: str | None = None
+    P0_latex: str = ""
+    alpha_stable: bool | None = None
+    alpha_threshold: float | None = None
+    alpha_threshold_latex: str | None = None
+    conditions_latex: tuple[str, ...] = ()
+    stable: bool = False
+    error: str | None = None
+
+    def to_dict(self) -> dict:
+        if self.error is not None:
+            return {"error": self.error, "stable": self.stable, "source": self.source}
+        return {k: v for k, v in super().to_dict().items() if k != "error"}
+
+
+@dataclass(frozen=True)
+class LocalReport(_Record):
+    """The sampled nonlinear loop linearised (:func:`flatnr.analysis.local.local_stability`).
+
+    ``point`` holds ``(name, value)`` pairs, ``eigenvalues`` and ``predicted`` ``(re, im)`` pairs.
+    """
+
+    kind: str
+    description: str
+    point: tuple[tuple[str, float], ...]
+    eigenvalues: tuple[tuple[float, float], ...]
+    predicted: tuple[tuple[float, float], ...] | None
+    predicted_label: str
+    max_mismatch: float | None
+    spectral_radius: float
+    dead_modes: int
+    stable: bool
+
+
+@dataclass(frozen=True)
+class LyapunovReport(_Record):
+    """The Lyapunov statement of the predictor laws and the error bound at the smallest alpha."""
+
+    statement_latex: str
+    proved: bool
+    note: str
+    numeric_residual: float
+    nu1: float
+    nu2: float
+    bound: float
+    alpha: float
+
+
+@dataclass(frozen=True)
+class Verdict(_Record):
+    """The verdict at the chosen point; ``alpha`` is one value when all outputs share it, else ``alphas``."""
+
+    law: str
+    alpha: float | tuple[float, ...]
+    alphas: tuple[float, ...]
+    horizon: float
+    dt: float
+    stable: bool
+    basis: str
+
+
+@dataclass(frozen=True)
+class Report(_Record):
+    """Everything ``flatnr report`` prints (see the module doc).
+
+    ``plots`` is None or the plot data of :mod:`flatnr.artifacts.plots`
+    (``root_locus``, ``stability_region``, ``response``; each may be None).
+    """
+
+    generated_by: str
+    version: str
+    model: str
+    source: str
+    description: str
+    flat: bool
+    reason: str
+    linear: bool
+    channels: tuple[ChannelReport, ...]
+    linear_loop: LinearLoopReport | None
+    local: LocalReport
+    lyapunov: LyapunovReport | None
+    law_description: str
+    verdict: Verdict
+    plots: Mapping | None = None
+
+    def to_dict(self, plots: bool = True) -> dict:
+        """The report dict (the ``--format json`` output is this without ``plots``)."""
+        out = super().to_dict()
+        if not plots:
+            del out["plots"]
+        return out
+
+
+def channel_report(c, ch: ChannelStability, alpha: float, horizon: float, law: str) -> ChannelReport:
+    """One flat channel ``c`` (order ``ch.r``) at ``beta = alpha horizon`` under ``law``.
+
+    ``stable``: :func:`flatnr.stability.nrpoly.dnrc_stable` for ``dnrc``, SNRC Hurwitz for
+    ``snrc``, None for the other laws.
+    """
     beta = alpha * horizon
-    if law == "dnrc":
-        stable = _in_set(ch.stable_set, beta)
-    elif law == "snrc":
-        stable = ch.snrc_hurwitz
-    else:
-        stable = None
+    stable = dnrc_stable(ch, beta) if law == "dnrc" else (ch.snrc_hurwitz if law == "snrc" else None)
     thr = ch.beta_threshold_exact
-    return {
-        "output": c.name, "order": c.order, "definition_latex": sympy.latex(c.output.expr),
-        "alpha": alpha, "beta": beta, "stable": stable,
-        "snrc": {"char_poly": str(ch.snrc_poly), "char_poly_latex": sympy.latex(ch.snrc_poly),
-                 "hurwitz": ch.snrc_hurwitz, "routh_latex": routh_latex(ch.snrc_routh, "sigma")},
-        "dnrc": {"char_poly": str(ch.dnrc_poly), "char_poly_latex": sympy.latex(ch.dnrc_poly),
-                 "conditions": [str(x) for x in ch.conditions],
-                 "conditions_latex": [sympy.latex(x) for x in ch.conditions],
-                 "beta_threshold": ch.beta_threshold, "beta_threshold_exact": None if thr is None else str(thr),
-                 "beta_threshold_latex": None if thr is None else sympy.latex(thr),
-                 "stable_set_latex": sympy.latex(ch.stable_set), "alpha_stable": ch.alpha_stable,
-                 "Q_latex": sympy.latex(ch.Q), "P0_latex": sympy.latex(ch.P0),
-                 "routh_latex": routh_latex(ch.routh, "sigma")},
-    }
+    snrc = SnrcFacts(str(ch.snrc_poly), sympy.latex(ch.snrc_poly), ch.snrc_hurwitz, routh_latex(ch.snrc_routh, "sigma"))
+    dnrc = DnrcFacts(str(ch.dnrc_poly), sympy.latex(ch.dnrc_poly), tuple(str(x) for x in ch.conditions),
+                     tuple(sympy.latex(x) for x in ch.conditions), ch.beta_threshold,
+                     None if thr is None else str(thr), None if thr is None else sympy.latex(thr),
+                     sympy.latex(ch.stable_set), ch.alpha_stable, sympy.latex(ch.Q), sympy.latex(ch.P0),
+                     routh_latex(ch.routh, "sigma"))
+    return ChannelReport(c.name, c.order, sympy.latex(c.output.expr), alpha, beta, stable, snrc, dnrc)
 
 
 def _exact_matrix(M) -> sympy.Matrix:
@@ -86,7 +242,7 @@ def _exact_matrix(M) -> sympy.Matrix:
         lambda v: sympy.nsimplify(v, rational=True))
 
 
-def _linear_loop_data(model: Model, alphas, horizon: float, point=None) -> dict | None:
+def _linear_loop_data(model: Model, alphas, horizon: float, point=None) -> LinearLoopReport | None:
     """Exact ``Phi_alpha`` of a linear plant, or of a nonlinear one linearised at ``point``.
 
     The linearisation's matrices are made exact; a plant whose ``A`` is not
@@ -112,7 +268,7 @@ def _linear_loop_data(model: Model, alphas, horizon: float, point=None) -> dict 
     try:
         loop = attempt(LINEARISED_SECONDS, linear_nr_loop, A, B, C, exact_number(horizon))
     except ValueError as exc:
-        return {"error": str(exc), "stable": False, "source": source}
+        return LinearLoopReport(source, stable=False, error=str(exc))
     if loop is None:
         return None
     if len(set(alphas)) == 1:
@@ -123,21 +279,19 @@ def _linear_loop_data(model: Model, alphas, horizon: float, point=None) -> dict 
                                    np.array(alphas), horizon, False)
         stable = bool(np.max(eig.real) < 0)
     thr = loop.alpha_threshold_exact
-    return {"source": source, "phi_latex": sympy.latex(loop.Phi), "char_poly_latex": sympy.latex(loop.char_poly),
-            "Q_latex": None if loop.Q is None else sympy.latex(loop.Q), "P0_latex": sympy.latex(loop.P0),
-            "alpha_stable": loop.alpha_stable, "alpha_threshold": loop.alpha_threshold,
-            "alpha_threshold_latex": None if thr is None else sympy.latex(thr),
-            "conditions_latex": [sympy.latex(c) for c in (loop.alpha_conditions or ())], "stable": stable}
+    return LinearLoopReport(source, sympy.latex(loop.Phi), sympy.latex(loop.char_poly),
+                            None if loop.Q is None else sympy.latex(loop.Q), sympy.latex(loop.P0),
+                            loop.alpha_stable, loop.alpha_threshold, None if thr is None else sympy.latex(thr),
+                            tuple(sympy.latex(c) for c in (loop.alpha_conditions or ())), stable)
 
 
-def _local_data(ls) -> dict:
-    pair = lambda z: [float(np.real(z)), float(np.imag(z))]   # noqa: E731
+def _local_data(ls) -> LocalReport:
+    pair = lambda z: (float(np.real(z)), float(np.imag(z)))   # noqa: E731
     order = lambda arr: sorted(arr, key=lambda z: (round(float(np.real(z)), 9), float(np.imag(z))))  # noqa: E731
-    return {"kind": ls.kind, "description": ls.description, "point": [[n, v] for n, v in ls.point],
-            "eigenvalues": [pair(z) for z in order(ls.eigenvalues)],
-            "predicted": None if ls.predicted is None else [pair(z) for z in order(ls.predicted)],
-            "predicted_label": ls.predicted_label, "max_mismatch": ls.max_mismatch,
-            "spectral_radius": ls.spectral_radius, "dead_modes": ls.dead_modes, "stable": ls.stable}
+    return LocalReport(ls.kind, ls.description, tuple((n, v) for n, v in ls.point),
+                       tuple(pair(z) for z in order(ls.eigenvalues)),
+                       None if ls.predicted is None else tuple(pair(z) for z in order(ls.predicted)),
+                       ls.predicted_label, ls.max_mismatch, ls.spectral_radius, ls.dead_modes, ls.stable)
 
 
 def _root_locus(law: str, t: FlatTransform | None, model, alphas, horizon, point) -> dict | None:
@@ -257,19 +411,41 @@ def _response(lw, model, point, kind: str, alphas, horizon, dt) -> dict | None:
 
 def report_data(model: Model, law: str | None = None, alpha=None, horizon: float | None = None,
                 dt: float | None = None, plots: bool = True, timeout: float = 60.0,
-                transform: FlatTransform | None = None, exact_linearisation: bool = True) -> dict:
-    """Everything ``flatnr report`` prints, as plain data (see module doc).
+                transform: FlatTransform | None = None, exact_linearisation: bool = True) -> Report:
+    """Everything ``flatnr report`` prints (see module doc).
 
-    ``transform`` reuses a derived flat transformation (else it is derived here);
-    ``exact_linearisation=False`` skips the exact ``Phi_alpha`` of a nonlinear
-    plant's linearisation (seconds for a quadrotor).
+    Parameters
+    ----------
+    model : Model
+    law : str, optional
+        A law ``flatnr report`` supports (:func:`flatnr.core.lawnames.law_names`);
+        default the model's.
+    alpha, horizon, dt : optional
+        The point (default the model's ``[controller]``); ``alpha`` one value or one per output.
+    plots : bool
+        Compute the plot data (root locus, stability region, response).
+    timeout : float
+        Time limit of the flatness derivation [s].
+    transform : FlatTransform, optional
+        Reuse a derived flat transformation (else it is derived here).
+    exact_linearisation : bool
+        False skips the exact ``Phi_alpha`` of a nonlinear plant's linearisation
+        (seconds for a quadrotor).
+
+    Returns
+    -------
+    Report
+
+    Raises
+    ------
+    ReportError
+        A law the report does not cover or the model cannot serve, or a wrong number of alphas.
     """
     cfg = model.controller
     law = law or cfg.law
-    if law not in REPORT_LAWS:
-        raise ReportError([Problem(model.source, "controller.law / --law",
-                                   f"the report covers the laws {', '.join(REPORT_LAWS)}, not '{law}'"
-                                   f" (known laws: {', '.join(LAWS)})")])
+    problem = command_problem(law, "report")
+    if problem:
+        raise ReportError([Problem(model.source, "controller.law / --law", problem)])
     horizon = float(cfg.horizon if horizon is None else horizon)
     dt = float(cfg.dt if dt is None else dt)
     if transform is not None:
@@ -278,14 +454,50 @@ def report_data(model: Model, law: str | None = None, alpha=None, horizon: float
         t = derive_transform(model, timeout=timeout) if model.flat_outputs or model.is_linear() else None
     flat = bool(t is not None and t.flat)
     n_out = len(t.channels) if flat and law in ("dnrc", "snrc") else len(model.outputs)
+    alphas = _alphas(model, alpha, n_out)
+    _check_law(model, law, t, flat)
+    if flat:
+        chan_alphas = alphas if law in ("dnrc", "snrc") else list(cfg.alpha_per_output(len(t.channels)))
+        channels = tuple(channel_report(c, analyse_channel(c.order), a, horizon, law)
+                         for c, a in zip(t.channels, chan_alphas))
+    else:
+        channels = ()
+    lw = build_law(model, law, transform=t if flat else None, icbf=False, command="report")
+    ls = local_stability(lw, alpha=alphas, horizon=horizon, dt=dt)
+    point = _point(ls, model)
+    linear = model.is_linear()
+    loop = None
+    if law.startswith("predictor") and (linear or exact_linearisation):
+        loop = _linear_loop_data(model, alphas, horizon, point)
+    stable, basis = _verdict(law, channels, loop, linear, ls, dt)
+    lyap = _lyapunov(model, lw, alphas) if law.startswith("predictor") else None
+    plot_data = None
+    if plots:
+        plot_data = {"root_locus": _root_locus(law, t, model, alphas, horizon, point),
+                     "stability_region": _region(law, t, model, alphas, horizon, point),
+                     "response": _response(lw, model, point, ls.kind, alphas, horizon, dt)}
+    verdict = Verdict(law, alphas[0] if len(set(alphas)) == 1 else tuple(alphas), tuple(alphas), horizon, dt,
+                      bool(stable), basis)
+    return Report("flatnr", __version__, model.name, model.source.rsplit("/", 1)[-1], model.description.strip(),
+                  flat, "" if flat else (t.reason if t is not None else "no flat outputs declared"), linear,
+                  channels, loop, _local_data(ls), lyap, lw.description, verdict, plot_data)
+
+
+def _alphas(model: Model, alpha, n_out: int) -> list[float]:
+    """One alpha per output: ``alpha`` (one value, repeated, or one per output) or the model's."""
     if alpha is None:
-        alphas = list(cfg.alpha_per_output(n_out))
+        alphas = list(model.controller.alpha_per_output(n_out))
     else:
         alphas = [float(a) for a in (alpha if isinstance(alpha, (list, tuple)) else [alpha])]
         alphas = alphas * n_out if len(alphas) == 1 else alphas
     if len(alphas) != n_out:
         raise ReportError([Problem(model.source, "controller.alpha / --alpha",
                                    f"{len(alphas)} alpha values given for {n_out} outputs; give one or {n_out}")])
+    return alphas
+
+
+def _check_law(model: Model, law: str, t, flat: bool) -> None:
+    """ReportError when the model cannot serve ``law`` (not flat, no closed form, not square)."""
     if law in ("dnrc", "snrc") and not flat:
         why = t.reason if t is not None else "it declares no flat outputs"
         raise ReportError([Problem(model.source, "controller.law / --law",
@@ -298,56 +510,36 @@ def report_data(model: Model, law: str | None = None, alpha=None, horizon: float
         raise ReportError([Problem(model.source, "outputs",
                                    f"predictor NR needs as many tracked outputs as inputs "
                                    f"({len(model.outputs)} outputs, {model.m} inputs)")])
-    if flat:
-        chan_alphas = alphas if law in ("dnrc", "snrc") else list(cfg.alpha_per_output(len(t.channels)))
-        channels = [_channel_data(c, a, horizon, law) for c, a in zip(t.channels, chan_alphas)]
-    else:
-        channels = []
-    lw = law_from_model(model, law, transform=t if flat else None, icbf=False)
-    ls = local_stability(lw, alpha=alphas, horizon=horizon, dt=dt)
-    point = _point(ls, model)
-    linear = model.is_linear()
-    loop = None
-    if law.startswith("predictor") and (linear or exact_linearisation):
-        loop = _linear_loop_data(model, alphas, horizon, point)
+
+
+def _verdict(law: str, channels, loop, linear: bool, ls, dt: float) -> tuple[bool, str]:
+    """(stable, basis): the exact conditions where they apply, and the sampled loop always."""
     basis = []
     if law in ("dnrc", "snrc"):
-        exact_ok = all(c["stable"] for c in channels)
+        exact_ok = all(c.stable for c in channels)
         basis.append(("every channel's " + ("SNRC polynomial is Hurwitz" if law == "snrc" else
                                              "beta = alpha T lies in the exact stable set"))
                      if exact_ok else "some channel fails its exact Hurwitz condition")
         stable = exact_ok and ls.stable
     elif loop is not None and linear:
-        stable = bool(loop["stable"]) and ls.stable
-        basis.append("Phi_alpha of the linear plant is " + ("Hurwitz (exact Routh-Hurwitz)" if loop["stable"]
+        stable = bool(loop.stable) and ls.stable
+        basis.append("Phi_alpha of the linear plant is " + ("Hurwitz (exact Routh-Hurwitz)" if loop.stable
                                                             else "not Hurwitz (exact Routh-Hurwitz)"))
     else:
         stable = ls.stable
     basis.append(f"sampled nonlinear loop (dt = {dt:g} s) linearised at {'an equilibrium' if ls.kind == 'equilibrium' else 'a reference'}: "
                  + (f"spectral radius {ls.spectral_radius:.6f}" if ls.constant else f"growth rate {ls.growth_rate:.4g} 1/s")
                  + (" (stable)" if ls.stable else " (NOT stable)"))
-    lyap = None
-    if law.startswith("predictor"):
-        cert = lyapunov_certificate(model, points=100)
-        bound = error_bound(lw, points=100, alpha=min(alphas))
-        lyap = {"statement_latex": r"V = \tfrac12 |r(t+T) - g|^2,\quad \dot V = -2\alpha V",
-                "proved": cert.proved, "note": cert.symbolic_note, "numeric_residual": cert.numeric_max_residual,
-                "nu1": bound.nu1, "nu2": bound.nu2, "bound": bound.bound, "alpha": bound.alpha}
-    data = {
-        "generated_by": "flatnr", "version": __version__, "model": model.name,
-        "source": model.source.rsplit("/", 1)[-1], "description": model.description.strip(),
-        "flat": flat, "reason": "" if flat else (t.reason if t is not None else "no flat outputs declared"),
-        "linear": linear, "channels": channels, "linear_loop": loop, "local": _local_data(ls), "lyapunov": lyap,
-        "law_description": lw.description,
-        "verdict": {"law": law, "alpha": alphas[0] if len(set(alphas)) == 1 else alphas, "alphas": alphas,
-                    "horizon": horizon, "dt": dt, "stable": bool(stable), "basis": "; ".join(basis)},
-        "plots": None,
-    }
-    if plots:
-        data["plots"] = {"root_locus": _root_locus(law, t, model, alphas, horizon, point),
-                         "stability_region": _region(law, t, model, alphas, horizon, point),
-                         "response": _response(lw, model, point, ls.kind, alphas, horizon, dt)}
-    return data
+    return bool(stable), "; ".join(basis)
+
+
+def _lyapunov(model: Model, lw, alphas) -> LyapunovReport:
+    """The Lyapunov certificate of the model and the error bound of ``lw`` at the smallest alpha."""
+    cert = lyapunov_certificate(model, points=100)
+    bound = error_bound(lw, points=100, alpha=min(alphas))
+    return LyapunovReport(r"V = \tfrac12 |r(t+T) - g|^2,\quad \dot V = -2\alpha V", cert.proved,
+                          cert.symbolic_note, cert.numeric_max_residual, bound.nu1, bound.nu2, bound.bound,
+                          bound.alpha)
 
 
 def _point(ls, model: Model):

@@ -31,13 +31,15 @@ import casadi as ca
 import numpy as np
 
 from flatnr.core.errors import FlatnrError
-from flatnr.control.laws import Law, law_from_model
+from flatnr.control.laws import Law
+from flatnr.control.registry import build_law
 from flatnr.core.loader import key_lines, model_from_dict
 from flatnr.analysis.local import predictor_gains, phi_eigenvalues
 from flatnr.core.plant import find_equilibrium, linearisation, reference_start
 from flatnr.core.model import Model
 from flatnr.core.region import region_box, region_test
 from flatnr.core.plant import output_function, plant_rk4
+from flatnr.sim.loop import SampledLoop, loop_state, no_limits
 
 __all__ = ["SweepResult", "parse_range", "run_sweep", "symbolic_verdicts", "initial_conditions", "DECAY",
            "symbolic_boundary", "plot_data"]
@@ -183,31 +185,41 @@ class SweepResult:
 # ----------------------------------------------------------------------------
 @lru_cache(maxsize=16)
 def _fold(law: Law, dt: float, steps: int, substeps: int) -> ca.Function:
-    """One run: ``(s0, refs_ahead, refs_now, w_early, w_late, p, alpha, T) -> (early, late, sse)``."""
+    """One run: ``(s0, refs_ahead, refs_now, w_early, w_late, p, alpha, T) -> (early, late, sse)``.
+
+    The run's state is the loop's (:class:`flatnr.sim.loop.SampledLoop`, ``[x; z; u_prev]``)
+    followed by the three accumulated metrics; the loop runs as an SX graph without noise,
+    delay or actuator limits, the plant at the controller's parameters ``p``.
+    """
     model = law.model
-    nx, nz = model.n, law.nz
-    plant = plant_rk4(model, dt, substeps)
+    loop = SampledLoop(law, plant_rk4(model, dt, substeps), dt)
+    nl = loop.size
     h = output_function(model, law.output_names)
     nref = law.step.size1_in(2)
     ny = len(law.output_names)
-    s = ca.SX.sym("s", nx + nz + 3)
+    s = ca.SX.sym("s", nl + 3)
     ref, now = ca.SX.sym("ref", nref), ca.SX.sym("now", ny)
     we, wl = ca.SX.sym("we"), ca.SX.sym("wl")
     p, a, T = ca.SX.sym("p", law.step.size1_in(3)), ca.SX.sym("a", law.step.size1_in(4)), ca.SX.sym("T")
-    x, z, acc = s[:nx], s[nx:nx + nz], s[nx + nz:]
+    x, acc = s[:loop.nx], s[nl:]
     err = ca.norm_2(now - h(x, p))
     # a non-finite error must stick: fmax drops NaN, so count it as +inf
     err = ca.if_else(ca.fabs(err) < ca.inf, err, ca.inf)
-    z_next, u, _ = law.step(z, x, ref, p, a, T, dt, law.umin, law.umax)
-    x_next = plant(x, u, p)
+    lo, hi = no_limits(loop.m)
+    s_next, _ = loop.expressions(s[:nl], ref, np.zeros(loop.nx), p, p, a, T, 0.0, lo, hi)
     acc_next = ca.vertcat(ca.fmax(acc[0], we * err), ca.fmax(acc[1], wl * err), acc[2] + err ** 2)
-    step = ca.Function("sweep_step", [s, ref, now, we, wl, p, a, T], [ca.vertcat(x_next, z_next, acc_next)])
+    step = ca.Function("sweep_step", [s, ref, now, we, wl, p, a, T], [ca.vertcat(s_next, acc_next)])
     folded = step.fold(steps)
-    s0 = ca.SX.sym("s0", nx + nz + 3)
+    s0 = ca.SX.sym("s0", nl + 3)
     R, N = ca.SX.sym("R", nref, steps), ca.SX.sym("N", ny, steps)
     WE, WL = ca.SX.sym("WE", 1, steps), ca.SX.sym("WL", 1, steps)
     out = folded(s0, R, N, WE, WL, p, a, T)
-    return ca.Function("sweep_run", [s0, R, N, WE, WL, p, a, T], [out[nx + nz:]])
+    return ca.Function("sweep_run", [s0, R, N, WE, WL, p, a, T], [out[nl:]])
+
+
+def _run_state(law: Law, x0, u0, p) -> np.ndarray:
+    """The loop state ``[x0; z0; u0]`` followed by the three metrics at 0."""
+    return np.concatenate([loop_state(law, x0, u0, p), np.zeros(3)])
 
 
 def _nominal(model: Model, law: Law, duration: float, dt: float):
@@ -284,7 +296,7 @@ def _run_group(law: Law, T: float, alphas: np.ndarray, ics: np.ndarray, u0, ref,
     m_alpha = law.step.size1_in(4)
     for start in range(0, len(runs), CHUNK):
         part = runs[start:start + CHUNK]
-        s0 = np.stack([np.concatenate([x, law.initial_state(x, u0, p), np.zeros(3)]) for _, x in part], 1)
+        s0 = np.stack([_run_state(law, x, u0, p) for _, x in part], 1)
         a = np.stack([np.full(m_alpha, v) for v, _ in part], 1)
         mapped = run.map(len(part), "thread", max(1, workers))
         res = mapped(s0, ahead.T, now.T, we[None, :], wl[None, :], p, a, T)
@@ -330,7 +342,7 @@ def symbolic_verdicts(law: Law, alphas, horizons, point=None):
 @lru_cache(maxsize=8)
 def _law_from_text(text: str, source: str, kind: str | None) -> Law:
     model = model_from_dict(tomllib.loads(text), source=source, lines=key_lines(text))
-    return law_from_model(model, kind, icbf=False)
+    return build_law(model, kind, icbf=False, command="sweep")
 
 
 def _group_task(text: str, source: str, kind: str | None, T: float, alphas, ics, duration, dt, workers):
@@ -365,7 +377,7 @@ def run_sweep(model: Model, alphas, horizons, law: str | None = None, ic_samples
         raise FlatnrError(f"--duration must be a positive number of seconds, not {duration}")
     if ic_samples < 1:
         raise FlatnrError("--ic-samples must be at least 1")
-    law_obj = law_from_model(model, law, icbf=False)
+    law_obj = build_law(model, law, icbf=False, command="sweep")
     dt = float(law_obj.defaults["dt"] if dt is None else dt)
     if duration < 10 * dt:
         raise FlatnrError(f"--duration {duration} s is shorter than 10 controller steps (dt = {dt} s)")
@@ -417,7 +429,7 @@ def _integrator_check(law: Law, x0, u0, ref, rate, duration, dt, T, alpha) -> fl
     ahead, now = _references(law, ref, rate, steps, dt, T)
     w = np.ones((1, steps))
     p = law.defaults["p"]
-    s0 = np.concatenate([x0, law.initial_state(x0, u0, p), np.zeros(3)])
+    s0 = _run_state(law, x0, u0, p)
     al = np.full(law.step.size1_in(4), alpha)
     ra = np.array(a(s0, ahead.T, now.T, w, w, p, al, T)).ravel()
     rb = np.array(b(s0, ahead.T, now.T, w, w, p, al, T)).ravel()

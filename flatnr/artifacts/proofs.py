@@ -28,7 +28,7 @@ from flatnr.core.parallel import process_map
 from flatnr.flat.derive import derive_transform
 from flatnr.core.jets import split_jet
 from flatnr.core.loader import exact_number, load_model
-from flatnr.stability.nrpoly import analyse_channel, dnrc_char_poly, linear_nr_loop
+from flatnr.stability.nrpoly import analyse_channel, dnrc_char_poly, dnrc_stable, linear_nr_loop
 from flatnr.stability.routh import routh_table
 from flatnr.stability.routh_format import condition_latex, poly_latex, routh_latex, routh_rows
 from flatnr.core.timeout import attempt
@@ -180,21 +180,9 @@ def model_data(path: str, model=None, transform=None) -> dict:
     cert = t.certificate
     cfg = model.controller
     alphas = cfg.alpha_per_output(len(t.channels))
-    channels, stable = [], True
-    for c, a in zip(t.channels, alphas):
-        ch = analyse_channel(c.order)
-        beta = a * cfg.horizon
-        if cfg.law == "snrc":
-            ok = ch.snrc_hurwitz
-        else:
-            ok = ch.beta_threshold is not None and beta > ch.beta_threshold
-        stable = stable and ok
-        channels.append({"name": c.name, "definition": _latex(c.output.expr), "order": c.order,
-                         "snrc_hurwitz": ch.snrc_hurwitz, "conditions": _conditions(ch.conditions),
-                         "conditions_sympy": [str(x) for x in ch.conditions],
-                         "threshold": _threshold(ch),
-                         "beta_threshold_exact": None if ch.beta_threshold_exact is None else str(ch.beta_threshold_exact),
-                         "alpha_stable": ch.alpha_stable, "beta": beta, "stable": ok})
+    channels = [channel_entry(c, analyse_channel(c.order), a, cfg.horizon, cfg.law)
+                for c, a in zip(t.channels, alphas)]
+    stable = all(e["stable"] for e in channels)
     by_order: dict = {}
     for c in t.channels:
         by_order.setdefault(c.order, []).append(c.name)
@@ -220,6 +208,21 @@ def model_data(path: str, model=None, transform=None) -> dict:
     return data
 
 
+def channel_entry(c, ch, alpha: float, horizon: float, law: str) -> dict:
+    """The proof's record of flat channel ``c`` (exact facts ``ch``) at ``beta = alpha horizon``.
+
+    ``stable``: SNRC Hurwitz for the snrc law, else DNRC at ``beta`` by
+    :func:`flatnr.stability.nrpoly.dnrc_stable` (the report's rule).
+    """
+    beta = alpha * horizon
+    ok = ch.snrc_hurwitz if law == "snrc" else dnrc_stable(ch, beta)
+    return {"name": c.name, "definition": _latex(c.output.expr), "order": c.order,
+            "snrc_hurwitz": ch.snrc_hurwitz, "conditions": _conditions(ch.conditions),
+            "conditions_sympy": [str(x) for x in ch.conditions], "threshold": _threshold(ch),
+            "beta_threshold_exact": None if ch.beta_threshold_exact is None else str(ch.beta_threshold_exact),
+            "alpha_stable": ch.alpha_stable, "beta": beta, "stable": ok}
+
+
 def _flat_laws(t) -> list[dict]:
     """The flat predictor and the DNRC and SNRC laws of every channel, in LaTeX."""
     out = []
@@ -243,17 +246,17 @@ def _closed_loop(model, t) -> dict:
         rep = report_data(model, plots=False, transform=t, exact_linearisation=False)
     except FlatnrError as exc:
         return {"error": str(exc)}
-    loc = rep["local"]
-    out = {"law": rep["verdict"]["law"], "description": rep["law_description"], "stable": rep["verdict"]["stable"],
-           "local_kind": loc["kind"], "local_description": loc["description"],
-           "spectral_radius": f"{loc['spectral_radius']:.4f}", "local_stable": loc["stable"],
-           "predicted_label": loc["predicted_label"],
-           "mismatch": None if loc["max_mismatch"] is None else f"{loc['max_mismatch']:.2g}",
+    loc = rep.local
+    out = {"law": rep.verdict.law, "description": rep.law_description, "stable": rep.verdict.stable,
+           "local_kind": loc.kind, "local_description": loc.description,
+           "spectral_radius": f"{loc.spectral_radius:.4f}", "local_stable": loc.stable,
+           "predicted_label": loc.predicted_label,
+           "mismatch": None if loc.max_mismatch is None else f"{loc.max_mismatch:.2g}",
            "flat_laws": _flat_laws(t) if t is not None and t.flat else [], "lyapunov": None}
-    lyap = rep["lyapunov"]
+    lyap = rep.lyapunov
     if lyap is not None:
-        out["lyapunov"] = {"proved": lyap["proved"], "note": lyap["note"], "nu1": f"{lyap['nu1']:.2g}",
-                           "nu2": f"{lyap['nu2']:.3g}", "bound": f"{lyap['bound']:.3g}", "alpha": f"{lyap['alpha']:g}"}
+        out["lyapunov"] = {"proved": lyap.proved, "note": lyap.note, "nu1": f"{lyap.nu1:.2g}",
+                           "nu2": f"{lyap.nu2:.3g}", "bound": f"{lyap.bound:.3g}", "alpha": f"{lyap.alpha:g}"}
     return out
 
 

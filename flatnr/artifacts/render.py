@@ -1,6 +1,7 @@
 """Render the stability report dict to Markdown, self-contained HTML or LaTeX.
 
-``flatnr report MODEL`` assembles a plain, JSON-serialisable dict (model,
+``flatnr report MODEL`` assembles a :class:`flatnr.analysis.report.Report` whose
+``to_dict()`` is a plain, JSON-serialisable dict (model,
 verdict, per-channel SNRC/DNRC analysis, linear loop, local linearisation,
 Lyapunov statement, plot data) and calls :func:`render_report`. The text comes
 from the jinja2 templates ``templates/report.{md,html,tex}.j2`` shipped as
@@ -50,13 +51,13 @@ from importlib import resources
 
 import jinja2
 
+from flatnr.core.lawnames import LAW_NAMES
 from flatnr.core.version import __version__
 
 FORMATS = ("md", "html", "tex")
 """The formats :func:`render_report` accepts."""
 
-_LAW_NAMES = {"dnrc": "DNRC", "snrc": "SNRC", "predictor": "predictor-based NR",
-              "predictor_ff": "feedforward-enhanced predictor NR", "koopman": "Koopman predictor NR"}
+_LAW_NAMES = {e.name: e.title for e in LAW_NAMES}
 
 # Top-level keys that may be absent, with the value that stands for "absent".
 _OPTIONAL = {"generated_by": "flatnr", "source": "", "description": "", "flat": True, "reason": "",
@@ -315,11 +316,12 @@ def render_report(data: Mapping, fmt: str) -> str:
 
     Parameters
     ----------
-    data : Mapping
+    data : Mapping or Report
         The report dict assembled by ``flatnr report`` (model, verdict,
         channels, linear_loop, local, lyapunov, plots; the keys are listed
-        in the docstring of :mod:`flatnr.artifacts.render`). Missing optional
-        top-level sections are treated as absent.
+        in the docstring of :mod:`flatnr.artifacts.render`), or a
+        :class:`flatnr.analysis.report.Report` (its ``to_dict()`` is rendered).
+        Missing optional top-level sections are treated as absent.
     fmt : str
         ``"md"``, ``"html"`` or ``"tex"``.
 
@@ -339,6 +341,8 @@ def render_report(data: Mapping, fmt: str) -> str:
     """
     if fmt not in FORMATS:
         raise ValueError(f"unknown report format {fmt!r}: choose one of {', '.join(FORMATS)}")
+    if not isinstance(data, Mapping) and callable(getattr(data, "to_dict", None)):
+        data = data.to_dict()
     if not isinstance(data, Mapping):
         raise TypeError(f"report data must be a mapping, got {type(data).__name__}")
     context = _context(data, fmt)

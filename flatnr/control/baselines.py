@@ -17,17 +17,12 @@ import sympy
 
 from flatnr.core.casadi_bridge import to_casadi
 from flatnr.control.nmpc import NMPCController
+from flatnr.core.plant import input_bounds
 
 __all__ = ["CascadedPID", "FeedbackLinearisation", "NMPCController", "reference_derivatives"]
 
 #: finite-difference step for reference derivatives [s]
 FD_STEP = 1e-3
-
-
-def _bounds(model) -> tuple[np.ndarray, np.ndarray]:
-    lo = np.array([-np.inf if i.min is None else float(i.min) for i in model.inputs])
-    hi = np.array([np.inf if i.max is None else float(i.max) for i in model.inputs])
-    return lo, hi
 
 
 def reference_derivatives(t: float, ref_fn, rate_fn=None, step: float = FD_STEP):
@@ -110,7 +105,7 @@ class CascadedPID:
         self.tilt_max, self.v_max, self.i_max = float(tilt_max), float(v_max), float(i_max)
         self.feedforward = bool(feedforward)
         self.output_names = tuple(o.name for o in model.outputs)
-        self.umin, self.umax = _bounds(model)
+        self.umin, self.umax = (np.array(b, float) for b in input_bounds(model, model.m))
         self.reset(np.zeros(model.n), np.zeros(model.m))
 
     def reset(self, x0, u0) -> None:
@@ -197,7 +192,7 @@ class FeedbackLinearisation:
         self.K1, self.K0 = -(P[:, 0] + P[:, 1]), P[:, 0] * P[:, 1]
         self.params = np.array([q.value for q in model.parameters], float) if params is None \
             else np.asarray(params, float)
-        self.umin, self.umax = _bounds(model)
+        self.umin, self.umax = (np.array(b, float) for b in input_bounds(model, model.m))
 
         xs, us = sympy.Matrix(model.x), sympy.Matrix(model.u)
         f = model.f

@@ -437,7 +437,9 @@ def koopman_law(model: Model, edmd: EDMDModel, horizon: float | None = None, out
     z_new = z + dt_ * rate_z
     lo, hi = sym("umin", m), sym("umax", m)
     z_out, u_out, st = guarded(z, z_new, z_new, z, [(1, ca.logic_and(finite_flag(x), finite_flag(ref)))], lo, hi)
-    step = step_function("koopman_step", [z, x, ref, p, a, T, dt_, lo, hi], [z_out, u_out, st])
+    args = [z, x, ref, p, a, T, dt_, lo, hi]
+    step = step_function("koopman_step", args, [z_out, u_out, st])
+    raw = step_function("koopman_step_raw", args, [z_new, z_new, st])     # for with_icbf and generated C
     rate = ca.Function("koopman_rate", [z, x, ref, p, a, T], [rate_z], ["z", "x", "ref", "p", "alpha", "T"], ["rate"])
     init = ca.Function("koopman_init", [x, u, p], [u], ["x", "u0", "p"], ["z0"])
     d = law_defaults(model, m)
@@ -447,4 +449,5 @@ def koopman_law(model: Model, edmd: EDMDModel, horizon: float | None = None, out
             f"{edmd.samples} snapshots at dt_data = {edmd.dt_data:g} s, N = {N} steps (T = {d['T']:g} s fixed), "
             f"held-out one-step MSE {edmd.test_mse:.2e}")
     return Law("koopman", model, model.input_names, model.input_names, onames, tuple(f"{o}(t+T)" for o in onames),
-               tuple(q.name for q in model.parameters), step, init, rate, *input_bounds(model, m), None, d, desc)
+               tuple(q.name for q in model.parameters), step, init, rate, *input_bounds(model, m), None, d, desc,
+               raw=raw)

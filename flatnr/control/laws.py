@@ -52,6 +52,8 @@ __all__ = ["STATUS", "Law", "memoryless_law", "predictor_law", "linearised_law",
 
 STATUS = {0: "ok", 1: "non-finite state or reference", 2: "singular Jacobian dg/du",
           3: "singular flat transformation", 4: "non-finite result"}
+#: the laws :func:`law_from_model` builds from the model alone; every law name (koopman too), the
+#: commands that take it and its builder: :mod:`flatnr.core.lawnames`, :mod:`flatnr.control.registry`
 LAWS = ("dnrc", "snrc", "predictor", "predictor_ff", "linearised")
 #: |det(dg/du)| below this times the product of its row norms counts as singular.
 SINGULAR_RATIO = 1e-10
@@ -508,8 +510,34 @@ def with_icbf(law: Law, gamma: float) -> Law:
 # from a model file's [controller] section
 # ----------------------------------------------------------------------------
 def law_from_model(model: Model, kind: str | None = None, transform: FlatTransform | None = None,
-                   operating_point=None, icbf: bool | None = None) -> Law:
-    """The law a model's ``[controller]`` section (or ``kind``) asks for, I-CBF included."""
+                   operating_point=None, icbf: bool | None = None, horizon: float | None = None) -> Law:
+    """The law a model's ``[controller]`` section (or ``kind``) asks for, I-CBF included.
+
+    Parameters
+    ----------
+    model : Model
+    kind : str, optional
+        One of :data:`LAWS` (default the model's law); the koopman law needs
+        an EDMD fit: :func:`flatnr.control.registry.build_law` builds every law.
+    transform : FlatTransform, optional
+        For ``dnrc`` / ``snrc`` (derived when not given).
+    operating_point : (x0, u0), optional
+        Required by ``linearised``.
+    icbf : bool, optional
+        Wrap in :func:`with_icbf` (default: when the model file gives ``icbf``).
+    horizon : float, optional
+        The fixed horizon of ``linearised`` (default the model's); the other
+        laws take ``T`` at run time.
+
+    Returns
+    -------
+    Law
+
+    Raises
+    ------
+    ValueError
+        For a name outside :data:`LAWS` (the message lists them).
+    """
     kind = kind or model.controller.law
     if kind in ("dnrc", "snrc"):
         if transform is None:
@@ -521,7 +549,10 @@ def law_from_model(model: Model, kind: str | None = None, transform: FlatTransfo
     elif kind == "linearised":
         if operating_point is None:
             raise ValueError("the linearised law needs an operating point (x0, u0)")
-        law = linearised_law(model, *operating_point)
+        law = linearised_law(model, *operating_point, horizon=horizon)
+    elif kind == "koopman":
+        raise ValueError("the koopman law needs an EDMD fit: build it with flatnr.control.registry.build_law "
+                         "or flatnr.control.koopman.koopman_law")
     else:
         raise ValueError(f"unknown law {kind!r}; choose one of {', '.join(LAWS)}")
     gamma = model.controller.icbf_gamma

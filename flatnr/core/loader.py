@@ -18,9 +18,9 @@ import sympy
 
 from flatnr.core.errors import ExpressionError, ModelError, Problem
 from flatnr.core.expr import parse_condition, parse_expression
+from flatnr.core.lawnames import controller_keys, model_file_problem
 from flatnr.core.names import identifier_problem
 from flatnr.core.model import (
-    LAWS,
     PREDICTOR_METHODS,
     Condition,
     ControllerConfig,
@@ -41,7 +41,8 @@ else:  # pragma: no cover
 MAX_FILE_BYTES = 1_000_000
 SECTIONS = ("name", "description", "states", "inputs", "parameters", "dynamics",
             "flat_outputs", "outputs", "assumptions", "controller")
-CONTROLLER_KEYS = ("law", "horizon", "alpha", "dt", "predictor", "icbf")
+#: every key some law reads (flatnr.core.lawnames): a file may configure a law that --law selects
+CONTROLLER_KEYS = controller_keys()
 
 
 class _Collector:
@@ -433,8 +434,9 @@ def _controller(col, value, n_outputs) -> ControllerConfig:
             col.add(f"controller.{k}", f"unknown key{_suggest(str(k), CONTROLLER_KEYS)}; allowed: {', '.join(CONTROLLER_KEYS)}")
     base = ControllerConfig()
     law = table.get("law", base.law)
-    if law not in LAWS:
-        col.add("controller.law", f"unknown law {law!r}; choose one of {', '.join(LAWS)}")
+    problem = model_file_problem(law)
+    if problem:
+        col.add("controller.law", problem)
         law = base.law
     horizon = _number(col, "controller.horizon", table["horizon"], positive=True) if "horizon" in table else base.horizon
     dt = _number(col, "controller.dt", table["dt"], positive=True) if "dt" in table else base.dt

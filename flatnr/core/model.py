@@ -11,7 +11,6 @@ from dataclasses import dataclass, field, replace
 
 import sympy
 
-LAWS = ("dnrc", "snrc", "predictor", "predictor_ff", "koopman")
 PREDICTOR_METHODS = ("euler", "rk4")
 
 
@@ -75,7 +74,10 @@ class PredictorConfig:
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Controller defaults from the model file (the CLI may override them)."""
+    """Controller defaults from the model file (the CLI may override them).
+
+    ``law`` is one of :data:`flatnr.core.lawnames.MODEL_FILE_LAWS` (checked by the loader).
+    """
 
     law: str = "dnrc"
     horizon: float = 0.2

@@ -112,6 +112,11 @@ def derive_transform(model: Model, timeout: float | None = 60.0, seed: int = 0,
 
 
 def _derive(model: Model, timeout: float | None, seed: int, certify: bool, numeric_points: int) -> FlatTransform:
+    # simplify/factor results depend on what sympy's cache holds (measured: the overhead crane's singular
+    # set printed in two forms depending on which models a process had derived before); starting every
+    # derivation from an empty cache makes the result a function of the model alone, whichever process
+    # (a proofs worker, a test session, the CLI) derives it and whatever the derivation cache then stores
+    sympy.core.cache.clear_cache()
     start = time.perf_counter()
     with time_limit(timeout, f"flat transformation of '{model.name}'"):
         derived = False

@@ -19,13 +19,19 @@ The loop, with sample time ``dt`` and ``t_k = k dt``, ``k = 0 .. K-1``:
    belongs to the trajectory generator, not to the controller.  The metrics
    below report the controller's own time (update minus reference) unless
    asked to include the reference;
-2. the plant holds ``u_k`` (clipped to the model's input bounds when
-   ``saturate=True``) over ``[t_k, t_k + dt)`` and is integrated by
-   :func:`flatnr.core.plant.plant_rk4` with :data:`PLANT_SUBSTEPS` = 16
+2. the plant holds :func:`flatnr.sim.loop.applied_input` of ``u_k`` -- the
+   sampled loop's input semantics, as in :func:`flatnr.sim.simulate.simulate`:
+   ``u_{k-1}`` with ``input_delay=1``, clipped to the model's input bounds when
+   ``saturate=True`` or to ``actuator_limits`` -- over ``[t_k, t_k + dt)`` and is
+   integrated by :func:`flatnr.core.plant.plant_rk4` with :data:`PLANT_SUBSTEPS` = 16
    classical RK4 steps per interval, the model file's dynamics at
    ``plant_params`` -- never a controller's internal model or predictor;
-3. a state that is non-finite or beyond :data:`BLOWUP` in magnitude stops the
-   run: the rest of ``x``, ``y`` and ``u`` is NaN and ``diverged`` is set.
+3. a state that is non-finite or beyond :data:`BLOWUP` in magnitude, or a NaN
+   from the controller, stops the run: the rest of ``x``, ``y`` and ``u`` is NaN,
+   ``status`` is -1 from that step and ``diverged`` is set.
+
+The result is a :class:`ClosedLoopRun`, the :class:`flatnr.sim.simulate.Simulation`
+of the run with the update timings.
 
 ``reference(times)`` maps an array of times to an array ``(len(times), m)``
 of the tracked outputs' reference, so a controller may look ahead (a
@@ -43,15 +49,15 @@ import numpy as np
 
 from flatnr.core.casadi_bridge import jit_function
 from flatnr.control.laws import Law
-from flatnr.core.plant import output_function, parameter_vector, plant_rk4
+from flatnr.core.plant import input_bounds, output_function, parameter_vector, plant_rk4
+from flatnr.sim.loop import BLOWUP, applied_input, bounded, no_limits
+from flatnr.sim.simulate import Simulation
 
 __all__ = ["BLOWUP", "PLANT_SUBSTEPS", "ClosedLoopRun", "Controller", "LawController", "RefFn", "compute_us_max",
            "compute_us_median", "cpu_us_median", "rmse", "rmse_per_output", "run"]
 
 #: RK4 steps per controller interval for the plant
 PLANT_SUBSTEPS = 16
-#: a state entry beyond this magnitude counts as diverged
-BLOWUP = 1e6
 
 RefFn = Callable[[np.ndarray], np.ndarray]
 
@@ -163,37 +169,35 @@ class LawController:
 # ----------------------------------------------------------------------------
 # the loop
 # ----------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ClosedLoopRun:
-    """A sampled closed-loop run.
+@dataclass(frozen=True, kw_only=True)
+class ClosedLoopRun(Simulation):
+    """A sampled closed-loop run of :func:`run`: a :class:`flatnr.sim.simulate.Simulation` with timings.
 
-    ``t``, ``x``, ``y``, ``ref`` have ``K + 1`` rows (``t_k = k dt``); ``u``,
-    ``u_applied``, ``wall_s``, ``cpu_s`` have ``K`` rows: ``u[k]`` is what
-    the controller returned at ``t_k`` and ``u_applied[k]`` what the plant
-    held on ``[t_k, t_{k+1})``.  ``wall_s``/``cpu_s`` are the wall and CPU
-    seconds of each ``update`` call alone, ``ref_wall_s``/``ref_cpu_s`` the
-    part of them spent evaluating the reference (see :attr:`controller_wall_s`).
-    After a divergence (``diverged``, first detected at ``diverged_at``) the
-    remaining rows are NaN.  ``info`` holds the controller's per-update
-    statistics when it keeps any (``statuses`` of a :class:`LawController`,
-    ``stats`` of an NMPC).
+    The trajectory fields are the simulation's (``t``, ``x``, ``z``, ``y``, ``ref`` with
+    ``K + 1`` rows, ``u``, ``u_applied``, ``status`` with ``K``; ``diverged``,
+    ``diverged_at``, ``error``, ``rmse``).  ``z`` is the controller state when the
+    controller exposes one (``LawController.z``), else it has no columns; ``status`` is
+    the controller's ``statuses`` when it keeps them, else 0, and -1 from the step
+    where the run diverged.  After a divergence the remaining rows are NaN.
+
+    Attributes
+    ----------
+    wall_s, cpu_s : numpy.ndarray
+        Wall and CPU seconds of each ``update`` call alone (``K`` rows).
+    ref_wall_s, ref_cpu_s : numpy.ndarray
+        The part of them spent evaluating the reference (see :attr:`controller_wall_s`).
+    controller : str
+        The controller's class name.
+    info : dict
+        The controller's per-update statistics when it keeps any (``statuses`` of a
+        :class:`LawController`, ``stats`` of an NMPC).
     """
 
-    t: np.ndarray
-    x: np.ndarray
-    u: np.ndarray
-    u_applied: np.ndarray
-    y: np.ndarray
-    ref: np.ndarray
     wall_s: np.ndarray
     cpu_s: np.ndarray
     ref_wall_s: np.ndarray
     ref_cpu_s: np.ndarray
-    output_names: tuple[str, ...]
     controller: str
-    diverged: bool = False
-    diverged_at: float | None = None
-    integrator: str = ""
     info: dict = field(default_factory=dict)
 
     @property
@@ -205,11 +209,6 @@ class ClosedLoopRun:
     def controller_cpu_s(self) -> np.ndarray:
         """CPU seconds of each update without the reference evaluation."""
         return self.cpu_s - self.ref_cpu_s
-
-    @property
-    def error(self) -> np.ndarray:
-        """``ref - y``, ``(K + 1, m)``."""
-        return self.ref - self.y
 
 
 class _TimedReference:
@@ -229,15 +228,14 @@ class _TimedReference:
             self.cpu += c1 - c0
 
 
-def _model_bounds(model) -> tuple[np.ndarray, np.ndarray]:
-    lo = np.array([-np.inf if i.min is None else float(i.min) for i in model.inputs])
-    hi = np.array([np.inf if i.max is None else float(i.max) for i in model.inputs])
-    return lo, hi
-
-
 def run(model, controller: Controller, x0, u0, reference: RefFn, reference_rate: RefFn | None,
-        duration: float, dt: float, plant_params=None, *, saturate: bool = False) -> ClosedLoopRun:
+        duration: float, dt: float, plant_params=None, *, saturate: bool = False, actuator_limits=None,
+        input_delay: int = 0) -> ClosedLoopRun:
     """Run ``controller`` on the model's plant for ``duration`` seconds at the sample time ``dt``.
+
+    The input semantics are the loop's (:mod:`flatnr.sim.loop`): the plant holds
+    :func:`~flatnr.sim.loop.applied_input` of the controller's output -- one step late with
+    ``input_delay=1`` (the first interval holds ``u0``), clipped to the actuator limits.
 
     Parameters
     ----------
@@ -252,6 +250,15 @@ def run(model, controller: Controller, x0, u0, reference: RefFn, reference_rate:
         need it then raise).
     saturate : bool, optional
         Clip the input the plant receives to the model's bounds (actuator saturation).
+    actuator_limits : tuple of array_like, optional
+        ``(lo, hi)`` to clip to instead (not together with ``saturate``).
+    input_delay : {0, 1}, optional
+        Apply each input one controller step late.
+
+    Returns
+    -------
+    ClosedLoopRun
+        A controller returning NaN ends the run as diverged at that step.
     """
     dt = float(dt)
     steps = round(duration / dt)
@@ -260,6 +267,8 @@ def run(model, controller: Controller, x0, u0, reference: RefFn, reference_rate:
     own_dt = getattr(controller, "dt", None)
     if own_dt is not None and abs(float(own_dt) - dt) > 1e-9 * dt:
         raise ValueError(f"the controller runs at dt = {own_dt:g} s, the loop at dt = {dt:g} s; make them equal")
+    if input_delay not in (0, 1):
+        raise ValueError(f"input_delay must be 0 or 1 step, not {input_delay!r}")
     names = tuple(getattr(controller, "output_names", None) or (o.name for o in model.outputs))
     pp = parameter_vector(model) if plant_params is None \
         else np.asarray(plant_params, float)
@@ -267,7 +276,7 @@ def run(model, controller: Controller, x0, u0, reference: RefFn, reference_rate:
     h = output_function(model, names)
     x0, u0 = np.asarray(x0, float).ravel(), np.asarray(u0, float).ravel()
     n, m = model.n, model.m
-    lo, hi = _model_bounds(model) if saturate else (np.full(m, -np.inf), np.full(m, np.inf))
+    lo, hi = _limits(model, m, saturate, actuator_limits)
     t = np.arange(steps + 1) * dt
     X = np.full((steps + 1, n), np.nan)
     U = np.full((steps, m), np.nan)
@@ -278,8 +287,9 @@ def run(model, controller: Controller, x0, u0, reference: RefFn, reference_rate:
     rate_timed = _TimedReference(reference_rate) if reference_rate is not None else None
     X[0] = x0
     controller.reset(x0.copy(), u0.copy())
+    Z = _controller_states(controller, steps)
     diverged_at = None
-    x = x0
+    x, u_prev = x0, u0
     for k in range(steps):
         ref_timed.wall = ref_timed.cpu = 0.0
         if rate_timed is not None:
@@ -290,27 +300,63 @@ def run(model, controller: Controller, x0, u0, reference: RefFn, reference_rate:
         wall[k], cpu[k] = w1 - w0, c1 - c0
         ref_wall[k] = ref_timed.wall + (rate_timed.wall if rate_timed is not None else 0.0)
         ref_cpu[k] = ref_timed.cpu + (rate_timed.cpu if rate_timed is not None else 0.0)
-        u = np.asarray(u, float).ravel()
-        U[k] = u
-        UA[k] = np.clip(u, lo, hi)
+        U[k] = u = np.asarray(u, float).ravel()
+        UA[k] = applied_input(u, u_prev, input_delay, lo, hi)
+        u_prev = u
+        usable = np.all(np.isfinite(UA[k])) and not np.any(np.isnan(u))
         with np.errstate(invalid="ignore", over="ignore"):
-            x_next = plant(x, UA[k], pp).full().ravel() if np.all(np.isfinite(UA[k])) else np.full(n, np.nan)
-            bad = not (np.all(np.isfinite(x_next)) and np.max(np.abs(x_next)) < BLOWUP)
-        if bad:
+            x_next = plant(x, UA[k], pp).full().ravel() if usable else np.full(n, np.nan)
+        if not bounded(x_next):
             diverged_at = float(t[k + 1])
             break
         X[k + 1] = x = x_next
+        if Z.shape[1]:
+            Z[k + 1] = controller.z
     ok = np.all(np.isfinite(X), axis=1)
     Y = np.full((steps + 1, len(names)), np.nan)
     if ok.any():
         Y[ok] = np.array(h.map(int(ok.sum()))(X[ok].T, pp)).T
     R = np.asarray(reference(t), float).reshape(steps + 1, -1)
-    return ClosedLoopRun(t=t, x=X, u=U, u_applied=UA, y=Y, ref=R, wall_s=wall, cpu_s=cpu,
-                         ref_wall_s=ref_wall, ref_cpu_s=ref_cpu, output_names=names,
-                         controller=type(controller).__name__, diverged=diverged_at is not None,
-                         diverged_at=diverged_at,
-                         integrator=f"rk4, {PLANT_SUBSTEPS} substeps per interval of {dt:g} s",
-                         info=_controller_info(controller))
+    info = _controller_info(controller)
+    return ClosedLoopRun(t=t, x=X, u=U, u_applied=UA, y=Y, ref=R, z=Z,
+                         status=_statuses(info, steps, None if diverged_at is None else k),
+                         wall_s=wall, cpu_s=cpu, ref_wall_s=ref_wall, ref_cpu_s=ref_cpu, output_names=names,
+                         controller=type(controller).__name__,
+                         integrator=f"rk4, {PLANT_SUBSTEPS} substeps per interval of {dt:g} s", info=info)
+
+
+def _limits(model, m: int, saturate: bool, actuator_limits) -> tuple[np.ndarray, np.ndarray]:
+    """The actuator limits of :func:`run`: the model's bounds, the given ones or none."""
+    if saturate and actuator_limits is not None:
+        raise ValueError("pass either saturate=True (the model's bounds) or actuator_limits, not both")
+    if saturate:
+        return tuple(np.array(b, float) for b in input_bounds(model, m))
+    if actuator_limits is not None:
+        return tuple(np.broadcast_to(np.asarray(b, float), (m,)).copy() for b in actuator_limits)
+    return no_limits(m)
+
+
+def _controller_states(controller, steps: int) -> np.ndarray:
+    """``(steps + 1, nz)`` NaN rows for the controller state, row 0 filled (no columns when the
+    controller exposes no ``z`` array)."""
+    z0 = getattr(controller, "z", None)
+    if not isinstance(z0, np.ndarray):
+        return np.zeros((steps + 1, 0))
+    Z = np.full((steps + 1, z0.size), np.nan)
+    Z[0] = z0.ravel()
+    return Z
+
+
+def _statuses(info: dict, steps: int, failed: int | None) -> np.ndarray:
+    """Per step: the controller's status when it keeps them (else 0), -1 from the failed step on."""
+    status = np.zeros(steps, int)
+    kept = info.get("statuses")
+    if kept:
+        k = min(len(kept), steps)
+        status[:k] = np.asarray(kept[:k], int)
+    if failed is not None:
+        status[failed:] = -1
+    return status
 
 
 def _controller_info(controller) -> dict:
@@ -325,26 +371,15 @@ def _controller_info(controller) -> dict:
 # ----------------------------------------------------------------------------
 # metrics
 # ----------------------------------------------------------------------------
-def _select(run_: ClosedLoopRun, outputs: Sequence[str | int] | None) -> np.ndarray:
-    if outputs is None:
-        return np.arange(len(run_.output_names))
-    return np.array([run_.output_names.index(o) if isinstance(o, str) else int(o) for o in outputs])
-
-
-def rmse(run_: ClosedLoopRun, outputs: Sequence[str | int] | None = None, t_from: float = 0.0) -> float:
+def rmse(run_: Simulation, outputs: Sequence[str | int] | None = None, t_from: float = 0.0) -> float:
     """``sqrt(mean_k |e_k|^2)`` over the samples with ``t_k >= t_from`` (``e = r - y`` of the chosen outputs,
-    Euclidean norm, outputs in their own units; ``inf`` for a diverged run)."""
-    if run_.diverged:
-        return float("inf")
-    cols = _select(run_, outputs)
-    e = run_.error[run_.t >= t_from - 1e-12][:, cols]
-    return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+    Euclidean norm, outputs in their own units; ``inf`` for a diverged run); :meth:`Simulation.rmse`."""
+    return run_.rmse(outputs, t_from)
 
 
-def rmse_per_output(run_: ClosedLoopRun, t_from: float = 0.0) -> dict[str, float]:
-    """Per output ``sqrt(mean_k e_i^2)`` over ``t_k >= t_from``."""
-    e = run_.error[run_.t >= t_from - 1e-12]
-    return {n: float(np.sqrt(np.nanmean(e[:, i] ** 2))) for i, n in enumerate(run_.output_names)}
+def rmse_per_output(run_: Simulation, t_from: float = 0.0) -> dict[str, float]:
+    """Per output ``sqrt(mean_k e_i^2)`` over ``t_k >= t_from``; :meth:`Simulation.rmse_per_output`."""
+    return run_.rmse_per_output(t_from)
 
 
 def _us(values: np.ndarray, fn) -> float:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flatnr.control.registry import require_law
 from flatnr.core.errors import FlatnrError
 from flatnr.core.model import Model
 from flatnr.core.region import region_box
@@ -85,6 +86,7 @@ def robustness(model: Model, law: str | None = None, reference: str | None = Non
     """
     if duration <= 0:
         raise FlatnrError(f"--duration must be positive, not {duration}")
+    law = require_law(model, law, "robustness")
     candidates = AUTO_REFERENCES if reference is None else (reference,)
     for reference in candidates:
         base = verify(model, law=law, reference=reference, duration=duration, transform=transform)

@@ -4,8 +4,9 @@ The controller runs at its sample time ``dt`` with sample-and-hold; between
 samples the plant is integrated with a checked accuracy, never by the
 controller's own predictor: classical RK4 on a fine grid whose local error is
 controlled by step doubling (below 1e-10 relative per controller step), or
-CasADi's CVODES (rtol 1e-10, atol 1e-12) when that does not succeed.  One controller step plus one plant interval
-is a CasADi Function and ``mapaccum`` runs the whole horizon in one call, so a
+CasADi's CVODES (rtol 1e-10, atol 1e-12) when that does not succeed.  One controller step plus one
+plant interval is the loop's step (:class:`flatnr.sim.loop.SampledLoop`: noise, one-step delay and
+actuator limits as documented there) and ``mapaccum`` runs the whole horizon in one call, so a
 simulation costs one compiled loop instead of a Python loop of small calls.
 """
 from __future__ import annotations
@@ -23,33 +24,92 @@ import numpy as np
 
 from flatnr.control.laws import Law
 from flatnr.core.plant import CVODES_ATOL as ATOL, CVODES_RTOL as RTOL, output_function, parameter_vector, plant_rk4, plant_step
+from flatnr.sim.loop import BLOWUP, SampledLoop, bounded, loop_state, no_limits
 
-__all__ = ["Simulation", "simulate"]
+__all__ = ["BLOWUP", "Simulation", "simulate"]
 
 #: local (per controller step) relative error the RK4 run must reach (else CVODES is used)
 CHECKED_RTOL = 1e-10
 MAX_SUBSTEPS = 64
-#: a state beyond this magnitude counts as diverged (the two runs are compared before it)
-BLOWUP = 1e6
 
 
 @dataclass(frozen=True)
 class Simulation:
-    """Sampled closed-loop trajectory (row ``k`` at ``t[k]``; ``u[k]`` is applied on ``[t[k], t[k+1])``)."""
+    """A sampled closed-loop run: what :func:`simulate` and :func:`flatnr.sim.closed_loop.run` return.
+
+    Row ``k`` is the sample at ``t[k] = k dt``.  ``t``, ``x``, ``z``, ``y``, ``ref``
+    have ``K + 1`` rows; ``u``, ``u_applied`` and ``status`` have ``K``: ``u[k]`` is
+    what the controller returned at ``t[k]`` and ``u_applied[k]`` what the plant held
+    on ``[t[k], t[k+1])`` (after the delay and the actuator limits,
+    :func:`flatnr.sim.loop.applied_input`).
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+    x, z : numpy.ndarray
+        Plant and controller states (``z`` has no columns for a controller without one).
+    u, u_applied : numpy.ndarray
+    y, ref : numpy.ndarray
+        The tracked outputs and their reference at ``t`` (not ``t + T``).
+    status : numpy.ndarray of int
+        The controller's status per step (:data:`flatnr.control.laws.STATUS`); -1 from the
+        step whose plant interval failed or left :data:`flatnr.sim.loop.BLOWUP` (diverged).
+    integrator : str
+        How the plant was integrated, with its error estimate.
+    output_names : tuple of str
+        Names of the columns of ``y`` and ``ref``.
+    """
 
     t: np.ndarray
     x: np.ndarray
     u: np.ndarray
     y: np.ndarray
-    ref: np.ndarray          # reference of the tracked outputs at t (not t+T)
-    status: np.ndarray       # the step's status; -1 where the plant integration failed (diverged)
+    ref: np.ndarray
+    status: np.ndarray
     z: np.ndarray
-    integrator: str = ""     # how the plant was integrated, with its error estimate
-    u_applied: np.ndarray | None = None   # what the plant received (after delay and actuator limits)
+    integrator: str = ""
+    u_applied: np.ndarray | None = None
+    output_names: tuple[str, ...] = ()
 
     @property
     def error(self) -> np.ndarray:
+        """``ref - y``, ``(K + 1, len(output_names))``."""
         return self.ref - self.y
+
+    @property
+    def outputs(self) -> dict[str, np.ndarray]:
+        """The columns of ``y`` by output name."""
+        return {name: self.y[:, i] for i, name in enumerate(self.output_names)}
+
+    @property
+    def diverged(self) -> bool:
+        """Whether a plant interval failed (``status == -1`` somewhere)."""
+        return bool(np.any(self.status == -1))
+
+    @property
+    def diverged_at(self) -> float | None:
+        """The first sample time whose state is missing (the end of the failed interval), or None."""
+        failed = np.flatnonzero(self.status == -1)
+        return float(self.t[failed[0] + 1]) if failed.size else None
+
+    def columns(self, outputs=None) -> np.ndarray:
+        """Column indices of these outputs (names or indices; None: all)."""
+        if outputs is None:
+            return np.arange(self.y.shape[1])
+        return np.array([self.output_names.index(o) if isinstance(o, str) else int(o) for o in outputs], int)
+
+    def rmse(self, outputs=None, t_from: float = 0.0) -> float:
+        """``sqrt(mean_k |e_k|^2)`` over the samples with ``t_k >= t_from`` (``e = ref - y`` of the chosen
+        outputs, Euclidean norm, outputs in their own units); ``inf`` for a diverged run."""
+        if self.diverged:
+            return float("inf")
+        e = self.error[self.t >= t_from - 1e-12][:, self.columns(outputs)]
+        return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+
+    def rmse_per_output(self, t_from: float = 0.0) -> dict[str, float]:
+        """Per output ``sqrt(mean_k e_i^2)`` over ``t_k >= t_from`` (NaN samples left out)."""
+        e = self.error[self.t >= t_from - 1e-12]
+        return {n: float(np.sqrt(np.nanmean(e[:, i] ** 2))) for i, n in enumerate(self.output_names)}
 
 
 @contextlib.contextmanager
@@ -73,32 +133,11 @@ def _quiet():
 
 @lru_cache(maxsize=32)
 def _one_step(law: Law, dt: float, substeps: int = 0, plant_model=None) -> ca.Function:
-    """Controller step + plant interval; ``substeps = 0`` integrates by CVODES, else by RK4.
-
-    Loop state ``s = [x; z; u_prev]`` (``u_prev``: the input applied in the
-    previous interval, for a one-step input delay).  Per step: reference and
-    measurement noise; constants: controller and plant parameters, alpha, T,
-    the delay flag and the actuator limits (the plant sees the applied input
-    clipped to them).
-    """
+    """The loop's step (:class:`flatnr.sim.loop.SampledLoop`, MX) with the plant integrated by CVODES
+    (``substeps = 0``) or by ``substeps`` RK4 steps."""
     model = law.model if plant_model is None else plant_model
     plant = plant_step(model, dt) if substeps == 0 else plant_rk4(model, dt, substeps)
-    nx, nz, m = model.n, law.nz, law.m
-    s = ca.MX.sym("s", nx + nz + m)
-    ref = ca.MX.sym("ref", law.step.size1_in(2))
-    noise = ca.MX.sym("noise", nx)
-    pc = ca.MX.sym("pc", law.step.size1_in(3))
-    pp = ca.MX.sym("pp", len(model.parameters))
-    a = ca.MX.sym("alpha", law.step.size1_in(4))
-    T = ca.MX.sym("T")
-    delay = ca.MX.sym("delay")
-    lo, hi = ca.MX.sym("act_lo", m), ca.MX.sym("act_hi", m)
-    xk, zk, u_prev = s[:nx], s[nx:nx + nz], s[nx + nz:]
-    z_next, u, status = law.step(zk, xk + noise, ref, pc, a, T, dt, law.umin, law.umax)
-    u_applied = ca.fmin(ca.fmax(ca.if_else(delay > 0.5, u_prev, u), lo), hi)
-    x_next = plant(xk, u_applied, pp)
-    return ca.Function("cl_step", [s, ref, noise, pc, pp, a, T, delay, lo, hi],
-                       [ca.vertcat(x_next, z_next, u), ca.vertcat(u, status, u_applied)])
+    return SampledLoop(law, plant, dt).function("MX")
 
 
 @lru_cache(maxsize=32)
@@ -133,8 +172,7 @@ def _run_checked(law: Law, dt: float, s0, args: tuple, rtol: float, plant_model=
         states, outs = (np.array(v) for v in _loop(law, dt, steps, n, plant_model)(s0, *args))
         X = np.hstack([s0[:nx, None], states[:nx, :-1]])          # start of every interval
         U = outs[m + 1:, :]                                          # the input the plant received
-        with np.errstate(invalid="ignore", over="ignore"):
-            ok = (np.isfinite(states[:nx]) & (np.abs(states[:nx]) < BLOWUP)).all(axis=0)
+        ok = bounded(states[:nx], axis=0)
         cut = steps if ok.all() else int(np.argmax(~ok))
         if cut == 0:
             err = 0.0
@@ -240,11 +278,10 @@ def simulate(law: Law, x0, u0, reference: Callable[[np.ndarray], np.ndarray], du
     if noise_std is not None:
         std = np.broadcast_to(np.asarray(noise_std, float), (nx,))
         noise = np.random.default_rng(noise_seed).normal(size=(steps, nx)).T * std[:, None]
-    lo, hi = (np.full(law.m, -np.inf), np.full(law.m, np.inf)) if actuator_limits is None else \
+    lo, hi = no_limits(law.m) if actuator_limits is None else \
         (np.broadcast_to(np.asarray(actuator_limits[0], float), (law.m,)),
          np.broadcast_to(np.asarray(actuator_limits[1], float), (law.m,)))
-    z0 = law.initial_state(x0, u0, pc)
-    s0 = np.concatenate([x0, z0, u0])
+    s0 = loop_state(law, x0, u0, pc)
     args = (r_ahead.T, noise, pc, pp, alpha, T, float(input_delay), lo, hi)
     if plant is not None and (plant.n != law.model.n or plant.m != law.m):
         raise ValueError(f"plant '{plant.name}' has {plant.n} states and {plant.m} inputs; the law needs "
@@ -267,4 +304,4 @@ def simulate(law: Law, x0, u0, reference: Callable[[np.ndarray], np.ndarray], du
     m = law.m
     return Simulation(t=t, x=states[:, :nx], z=states[:, nx:nx + law.nz], u=outs[:, :m], y=y, ref=ref_now,
                       status=np.where(np.isfinite(outs[:, m]), outs[:, m], -1).astype(int),
-                      integrator=method, u_applied=outs[:, m + 1:])
+                      integrator=method, u_applied=outs[:, m + 1:], output_names=tuple(law.output_names))

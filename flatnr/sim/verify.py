@@ -54,7 +54,8 @@ from functools import lru_cache
 import numpy as np
 
 from flatnr.core.errors import FlatnrError
-from flatnr.control.laws import STATUS, Law, law_from_model
+from flatnr.control.laws import STATUS, Law
+from flatnr.control.registry import build_law
 from flatnr.reference.references import Reference, make_reference
 from flatnr.core.region import region_test
 from flatnr.core.plant import find_equilibrium, reference_start
@@ -313,19 +314,17 @@ _LAW_CACHE: OrderedDict = OrderedDict()
 _LAW_CACHE_SIZE = 16
 
 
-def _law(model, kind, transform, x0, u0) -> Law:
+def _law(model, kind, transform, x0, u0, horizon=None) -> Law:
     kind = kind or model.controller.law
     point = (tuple(x0), tuple(u0)) if kind == "linearised" else None
-    key = (model, kind, id(transform) if transform is not None else None, point)
+    key = (model, kind, id(transform) if transform is not None else None, point, horizon)
     hit = _LAW_CACHE.get(key)
     if hit is not None:
         _LAW_CACHE.move_to_end(key)
         return hit[1]
-    try:
-        law = law_from_model(model, kind, transform=transform,
-                             operating_point=(np.asarray(x0), np.asarray(u0)) if point else None)
-    except ValueError as exc:
-        raise FlatnrError(f"{model.source}: controller.law: {exc}") from None
+    # LawError (a FlatnrError) names the file; the fixed-horizon laws are built for `horizon`
+    law = build_law(model, kind, transform=transform, horizon=horizon, command="verify",
+                    operating_point=(np.asarray(x0), np.asarray(u0)) if point else None)
     _LAW_CACHE[key] = (transform, law)         # the transform is kept alive so its id stays unique
     if len(_LAW_CACHE) > _LAW_CACHE_SIZE:
         _LAW_CACHE.popitem(last=False)
@@ -429,7 +428,7 @@ def verify(model, law: Law | str | None = None, reference: Reference | str = "ci
         if alpha is not None:
             raise FlatnrError("shaping sets alpha = 1/dt (one Newton step per sample): leave out --alpha")
     if not isinstance(law, Law):
-        law = _law(model, law, transform, x0, u0)
+        law = _law(model, law, transform, x0, u0, horizon)
     ref = reference if isinstance(reference, Reference) else make_reference(reference, model, law, x0, u0)
     if tuple(ref.names) != tuple(law.output_names):
         raise FlatnrError(f"the reference is for the outputs {', '.join(ref.names)}, the {law.kind} law tracks "

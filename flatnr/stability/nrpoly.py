@@ -32,6 +32,7 @@ from typing import Iterable, Sequence
 
 import sympy as sp
 
+from flatnr.core.loader import exact_number
 from flatnr.stability.routh import RouthTable, hurwitz_conditions, number_sign, routh_table, to_exact
 
 s = sp.Symbol("s")
@@ -43,7 +44,7 @@ beta = sp.Symbol("beta", positive=True)
 __all__ = ["s", "T", "alpha", "sigma", "beta", "condition_set", "set_intervals", "clear_caches",
            "upper_threshold", "real_roots_in", "dnrc_char_poly", "snrc_char_poly",
            "nr_q_poly", "nr_p0_poly", "dnrc_scaled_poly", "snrc_scaled_poly",
-           "ChannelStability", "analyse_channel", "per_order_results",
+           "ChannelStability", "analyse_channel", "dnrc_stable", "per_order_results",
            "CoupledChannels", "analyse_coupled", "LinearNRLoop", "linear_nr_loop",
            "integrator_chain"]
 
@@ -346,6 +347,16 @@ def analyse_channel(r: int) -> ChannelStability:
         dnrc_scaled=dnrc_scaled, routh=tab, conditions=conds, stable_set=stable,
         beta_threshold_exact=thr, beta_threshold=None if thr is None else float(sp.N(thr, 30)),
         Q=q, P0=nr_p0_poly(r), q_conditions=q_conds, alpha_stable=alpha_stable)
+
+
+def dnrc_stable(channel: ChannelStability, value) -> bool:
+    """DNRC is Hurwitz at ``beta = value``: membership in the exact ``channel.stable_set``.
+
+    The one rule of reports and proofs. A float is read as its shortest decimal
+    text (``0.3 -> 3/10``, :func:`flatnr.core.loader.exact_number`); sympy numbers are used as they are.
+    """
+    b = value if isinstance(value, sp.Basic) else exact_number(value)
+    return any(bool(iv.contains(b)) for iv in set_intervals(channel.stable_set))
 
 
 def per_order_results(rmax: int = 8) -> list[ChannelStability]:
