@@ -86,6 +86,7 @@ def test_nmpc_grid():
         NMPCController(blimp_model, 1.0, 0.05, steps=0)
 
 
+@pytest.mark.slow
 def test_nmpc_tracks_a_circle_on_the_quadrotor(quadrotor):
     model, x0, u0, ref = quadrotor
     cfg = model.controller

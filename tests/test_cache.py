@@ -85,6 +85,7 @@ def test_disabled_cache_reads_and_writes_nothing(cache_dir, monkeypatch):
     assert _entries(cache_dir) == []
 
 
+@pytest.mark.slow
 def test_concurrent_writers_leave_one_valid_entry(cache_dir):
     code = ("import sys, flatnr; from flatnr.flat.derive import derive_transform;"
             "t = derive_transform(flatnr.load_model(sys.argv[1])); print(t.orders)")
@@ -96,6 +97,7 @@ def test_concurrent_writers_leave_one_valid_entry(cache_dir):
     assert derive_transform(flatnr.load_model(UNICYCLE)).from_cache
 
 
+@pytest.mark.slow
 def test_cli_check_answers_from_the_cache_and_no_cache_bypasses_it(cache_dir):
     run = [sys.executable, "-m", "flatnr.cli"]
     env = {**os.environ}

@@ -108,7 +108,7 @@ def c_build(generated, tmp_path_factory):
 # C
 # ----------------------------------------------------------------------------
 @needs_gcc
-@pytest.mark.parametrize("name", ["unicycle", "quadrotor"])
+@pytest.mark.parametrize("name", ["unicycle", pytest.param("quadrotor", marks=pytest.mark.slow)])
 def test_c_example_compiles_strictly_and_runs(name, generated, c_build):
     g = generated(name)
     for path in (g.root / "c").iterdir():
@@ -221,7 +221,7 @@ def _equivalence(g, n: int, seed: int = 0):
 
 
 @needs_gcc
-@pytest.mark.parametrize("name", ["unicycle", "quadrotor"])
+@pytest.mark.parametrize("name", ["unicycle", pytest.param("quadrotor", marks=pytest.mark.slow)])
 def test_c_step_equals_law_step(name, generated):
     worst, statuses = _equivalence(generated(name), 10_000)
     print(f"\n{name}: max relative difference {worst:.1e} over 10000 points; statuses {statuses}")

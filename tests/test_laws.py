@@ -105,6 +105,7 @@ def test_feedforward_removes_the_lag_of_the_plain_predictor(double_integrator):
     assert e_ff < 0.05 * e_plain
 
 
+@pytest.mark.slow
 def test_memoryless_flow_tracks_within_the_rate_bound():
     u1, u2 = sympy.symbols("u1 u2", real=True)
     g = [u1 + u2 ** 3 / 3, u2 + sympy.sin(u1) / 2]

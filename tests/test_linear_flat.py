@@ -35,6 +35,7 @@ def _model(A, B):
     return build_model(name="lin", states=states, inputs=inputs, dynamics=dyn)
 
 
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(1, 4), st.integers(1, 2), st.integers(0, 10_000))
 def test_random_controllable_systems(n, m, seed):

@@ -1,4 +1,5 @@
 """Linearised models and the linear flat DNRC on the nonlinear cart-pole (Niu et al. 2025)."""
+import pytest
 import numpy as np
 
 import flatnr
@@ -20,6 +21,7 @@ def test_matrices_match_and_the_linearisation_is_flat():
     assert t.flat and t.orders == (4,) and t.certificate.ok
 
 
+@pytest.mark.slow
 def test_linear_flat_dnrc_regulates_the_nonlinear_cart_pole():
     m = flatnr.load_model("models/cart_pole.toml")
     law = flat_law(flatnr.derive_transform(linearised_model(m, np.zeros(4), np.zeros(1))), "dnrc")

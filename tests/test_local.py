@@ -44,6 +44,7 @@ def test_nonlinear_loop_has_the_linear_poles_as_dt_shrinks(unicycle, kind):
     assert fine.stable and coarse.stable
 
 
+@pytest.mark.slow
 def test_order_four_threshold_from_both_sides_on_the_nonlinear_pvtol():
     m = flatnr.load_model("models/pvtol.toml")
     t = flatnr.derive_transform(m)

@@ -34,6 +34,7 @@ def test_content(tmp_path):
     assert "## unicycle" in robust and "| sensor noise |" in robust and "## cart_pole" in robust
 
 
+@pytest.mark.slow
 def test_check_detects_edits_and_missing_files(tmp_path, capsys):
     models = tmp_path / "models"
     models.mkdir()
@@ -50,6 +51,7 @@ def test_check_detects_edits_and_missing_files(tmp_path, capsys):
     assert "unicycle.md" in stale and "cart_pole.json" in stale
 
 
+@pytest.mark.slow
 def test_foreign_files_are_not_overwritten(tmp_path):
     (tmp_path / "unicycle.md").write_text("my own notes\n")
     with pytest.raises(FlatnrError, match="refusing to overwrite"):
@@ -123,6 +125,7 @@ def test_orders_json():
     assert md.count(r"\begin{array}") == 16
 
 
+@pytest.mark.slow
 def test_regeneration_with_linear_model_is_identical(tmp_path):
     models = MODELS + ["models/double_integrator.toml"]
     first = render(models)

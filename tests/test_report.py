@@ -14,6 +14,7 @@ from flatnr.analysis.report import (ChannelReport, LocalReport, Report, ReportEr
                                     report_data)
 from flatnr.artifacts.proofs import channel_entry
 from flatnr.artifacts.render import render_report
+from flatnr.stability.sampled import analyse_sampled
 from flatnr.stability.nrpoly import analyse_channel, dnrc_stable
 
 
@@ -99,10 +100,14 @@ SCHEMA = {
     "verdict": {"law", "alpha", "alphas", "horizon", "dt", "stable", "basis"},
     "local": {"kind", "description", "point", "eigenvalues", "predicted", "predicted_label", "max_mismatch",
               "spectral_radius", "dead_modes", "stable"},
-    "lyapunov": {"statement_latex", "proved", "note", "numeric_residual", "nu1", "nu2", "bound", "alpha"},
+    "lyapunov": {"statement_latex", "proved", "note", "assumptions", "numeric_residual", "euler_ok", "nu1", "nu2",
+                 "bound", "measured", "alpha", "samples", "excluded", "bound_note"},
     "linear_loop": {"source", "phi_latex", "char_poly_latex", "Q_latex", "P0_latex", "alpha_stable",
                     "alpha_threshold", "alpha_threshold_latex", "conditions_latex", "stable"},
-    "channel": {"output", "order", "definition_latex", "alpha", "beta", "stable", "snrc", "dnrc"},
+    "channel": {"output", "order", "definition_latex", "alpha", "beta", "stable", "stable_continuous", "snrc", "dnrc",
+                "sampled"},
+    "sampled": {"delta", "delta_exact", "stable_set_latex", "beta_lower", "beta_upper", "alpha_lower", "alpha_upper",
+                "dnrc_stable", "snrc_stable", "snrc_delta_max", "snrc_delta_max_latex", "assumptions"},
     "snrc": {"char_poly", "char_poly_latex", "hurwitz", "routh_latex"},
     "dnrc": {"char_poly", "char_poly_latex", "conditions", "conditions_latex", "beta_threshold",
              "beta_threshold_exact", "beta_threshold_latex", "stable_set_latex", "alpha_stable", "Q_latex",
@@ -132,6 +137,7 @@ def test_to_dict_is_plain_json_with_the_documented_keys(di_predictor):
         assert set(d[key]) == SCHEMA[key], key
     ch = d["channels"][0]
     assert set(ch) == SCHEMA["channel"] and set(ch["snrc"]) == SCHEMA["snrc"] and set(ch["dnrc"]) == SCHEMA["dnrc"]
+    assert set(ch["sampled"]) == SCHEMA["sampled"]
     assert d["local"]["point"] == [["p", 0.0], ["w", 0.0], ["a", 0.0]]
     assert all(len(pair) == 2 and isinstance(pair, list) for pair in d["local"]["eigenvalues"])
     for record in (di_predictor, di_predictor.verdict, di_predictor.local, di_predictor.lyapunov):
@@ -177,10 +183,24 @@ def _boundary_cases():
 def test_report_and_proofs_judge_dnrc_by_the_same_rule(ch, beta):
     c = SimpleNamespace(name="y", order=ch.r, output=SimpleNamespace(expr=sympy.Symbol("p")))
     expected = dnrc_stable(ch, beta)
-    assert channel_report(c, ch, beta, 1.0, "dnrc").stable is expected
+    rep = channel_report(c, ch, beta, 1.0, "dnrc", 0.01)
+    assert rep.stable_continuous is expected
     assert channel_entry(c, ch, beta, 1.0, "dnrc")["stable"] is expected
     assert channel_entry(c, ch, beta, 1.0, "predictor")["stable"] is expected     # proofs judge DNRC then too
-    assert channel_report(c, ch, beta, 1.0, "snrc").stable is channel_entry(c, ch, beta, 1.0, "snrc")["stable"]
+    snrc = channel_report(c, ch, beta, 1.0, "snrc", 0.01)
+    assert snrc.stable_continuous is channel_entry(c, ch, beta, 1.0, "snrc")["stable"]
+    # the verdict itself is the sampled one (dt/T = 1/100): the same exact set as analyse_sampled's
+    assert rep.stable is analyse_sampled(ch.r, sympy.Rational(1, 100)).contains(beta) is rep.sampled.dnrc_stable
+
+
+def test_verdict_uses_the_sampled_limit_not_the_continuous_threshold():
+    # the double integrator at dt = 0.01 s, T = 0.2 s: continuous DNRC is stable for every alpha T > 1, the
+    # Euler-stepped controller only below alpha of about 190 (alpha dt < 2)
+    m = flatnr.load_model("models/double_integrator.toml")
+    fast = report_data(m, law="dnrc", alpha=250.0, plots=False)
+    ok = report_data(m, law="dnrc", alpha=150.0, plots=False)
+    assert fast.channels[0].stable_continuous and not fast.channels[0].stable and not fast.verdict.stable
+    assert ok.channels[0].stable and 150.0 < ok.channels[0].sampled.alpha_upper < 250.0
 
 
 def test_dnrc_stable_is_the_exact_set_rule():

@@ -29,7 +29,11 @@ def _channel(output: str, definition: str) -> dict:
                      "stable_set_latex": r"\left(1, \infty\right)", "alpha_stable": True,
                      "Q_latex": r"s^{2} + \frac{2 s}{T} + \frac{2}{T^{2}}", "P0_latex": "s^{3}",
                      "routh_latex": DNRC_ROUTH},
-            "stable": True}
+            "sampled": {"delta": 0.05, "delta_exact": "1/20", "stable_set_latex": r"\left(\frac{40}{41}, \frac{800}{21}\right)",
+                        "beta_lower": 0.9756, "beta_upper": 38.1, "alpha_lower": 4.878, "alpha_upper": 190.5,
+                        "dnrc_stable": True, "snrc_stable": True, "snrc_delta_max": 1.0, "snrc_delta_max_latex": "1",
+                        "assumptions": "Euler update every dt, input held"},
+            "stable": True, "stable_continuous": True}
 
 
 def _plots() -> dict:
@@ -67,8 +71,9 @@ _SAMPLE = {
               "eigenvalues": [[-9.0, 0.0], [-5.5, 8.9], [-5.5, -8.9]],
               "predicted": [[-9.0, 0.0], [-5.5, 8.9], [-5.5, -8.9]],
               "predicted_label": "linear flat DNRC prediction", "max_mismatch": 1e-9, "stable": True},
-    "lyapunov": {"statement_latex": r"\dot V = -2\alpha V", "proved": True, "nu1": 0.001, "nu2": 0.5,
-                 "bound": 0.026, "alpha": ALPHA},
+    "lyapunov": {"statement_latex": r"\dot V = -2\alpha V", "proved": True, "note": "proved", "assumptions": "exact model",
+                 "numeric_residual": 1e-15, "euler_ok": True, "nu1": 0.001, "nu2": 0.5, "bound": 0.026,
+                 "measured": 0.01, "alpha": ALPHA, "samples": 100, "excluded": 0, "bound_note": "100 of 100 samples"},
     "verdict": {"law": "dnrc", "alpha": [ALPHA, ALPHA], "horizon": T, "dt": 0.01, "stable": True,
                 "basis": "every channel has beta = 4 > 1 (DNRC Routh-Hurwitz, exact)"},
     "plots": _plots(),
@@ -172,7 +177,7 @@ def test_markdown_escapes_pipes_in_table_cells(data):
     data["channels"][0]["dnrc"]["conditions_latex"] = [r"|\beta| > 1"]
     row = next(line for line in render_report(data, "md").splitlines() if line.startswith("| px |"))
     assert r"$\|\beta\| > 1$" in row
-    assert len(re.findall(r"(?<!\\)\|", row)) == 10
+    assert len(re.findall(r"(?<!\\)\|", row)) == 11
 
 
 def test_eigenvalue_table_without_prediction(data):

@@ -187,6 +187,7 @@ def polys_with_known_roots(draw):
     return sp.Poly(p, s).all_coeffs(), rhp, imag
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(polys_with_known_roots())
 def test_exact_counts_match_constructed_roots(case):
@@ -206,6 +207,7 @@ def test_exact_counts_match_constructed_roots(case):
 small_int_polys = st.lists(st.integers(-3, 3), min_size=2, max_size=9).filter(lambda c: c[0] != 0)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(small_int_polys)
 def test_random_integer_polys_against_numpy(coeffs):
@@ -228,6 +230,7 @@ def test_float_coefficients_against_numpy(mags, noise):
     assert is_hurwitz(coeffs) == (n_rhp == 0)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(st.integers(1, 4), st.integers(1, 4), st.integers(1, 4), st.fractions(0, 12, max_denominator=8))
 def test_symbolic_conditions_agree_with_numeric_verdicts(a, b, c, kval):

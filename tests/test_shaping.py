@@ -86,6 +86,7 @@ def test_target_rate_is_the_derivative_of_the_target(blimp):
     np.testing.assert_allclose(shaped.rate(t), (shaped.value(t + h) - shaped.value(t - h)) / (2 * h), atol=1e-8)
 
 
+@pytest.mark.slow
 def test_quadrotor_hover_is_regular():
     """The body rates come from a 2x2 linear solve; solved by LU it divided by sin(phi), zero at hover,
     and the flat map gave NaN there (solve._solve_linear now uses the adjugate)."""
@@ -100,6 +101,7 @@ def test_quadrotor_hover_is_regular():
     assert np.all(np.isfinite(shaped.value(np.arange(0, 10, 0.01))))
 
 
+@pytest.mark.slow
 def test_shaping_removes_the_prediction_error_and_the_midpoint_lead_helps(blimp):
     m, tr = blimp
     names = [c.name for c in tr.channels]

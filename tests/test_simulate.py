@@ -39,6 +39,7 @@ def test_disturbances(unicycle_law):
     assert sat.u_applied[:, 1].max() <= 0.4 + 1e-15 and np.abs(sat.u[:, 1]).max() > 0.4
 
 
+@pytest.mark.slow
 def test_divergence_is_reported_not_raised(capfd):
     crane = flatnr.load_model("models/overhead_crane.toml")
     law = law_from_model(crane, "dnrc", transform=flatnr.derive_transform(crane))

@@ -1,6 +1,8 @@
 """Singular sets of reverse maps."""
 from __future__ import annotations
 
+import pytest
+
 from flatnr import load_model
 from flatnr.flat.derive import derive_transform
 
@@ -18,6 +20,7 @@ def test_double_integrator_has_no_singularity():
     assert _singular("double_integrator") == set()
 
 
+@pytest.mark.slow
 def test_pvtol_is_singular_at_zero_effective_thrust():
     flag, original = next(iter(_singular("pvtol")))
     assert "hx_d2**2" in flag and original == "-eps*omega**2 + u1"

@@ -46,6 +46,7 @@ def test_initial_conditions_and_files(unicycle, tmp_path):
     assert stability_region_png(plot_data(r, chosen=(20.0, 0.2))).startswith(b"\x89PNG")
 
 
+@pytest.mark.slow
 def test_dask_executor_matches_local(unicycle):
     distributed = pytest.importorskip("dask.distributed")
     text = open("models/unicycle.toml").read()
@@ -58,6 +59,7 @@ def test_dask_executor_matches_local(unicycle):
     assert np.array_equal(local.late, remote.late) and np.array_equal(local.rmse, remote.rmse)
 
 
+@pytest.mark.slow
 def test_cli(tmp_path, capsys):
     out, plot = tmp_path / "r.csv", tmp_path / "r.png"
     assert main(["sweep", "models/unicycle.toml", "--alpha", "2:50:6", "--horizon", "0.1:0.5:4",

@@ -45,17 +45,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 import sympy
 
 from flatnr.control.laws import Law, predictor_function, predictor_law
-from flatnr.core.plant import plant_of, plant_step
+from flatnr.core.plant import plant_of
 from flatnr.core.model import Model
 from flatnr.core.region import region_test, sample_region
 from flatnr.core.timeout import time_limit
 
-__all__ = ["LyapunovCertificate", "ErrorBound", "lyapunov_certificate", "error_bound", "tracking_bound", "STATEMENT",
+__all__ = ["LyapunovCertificate", "ErrorBound", "lyapunov_certificate", "tracking_bound", "STATEMENT",
            "ASSUMPTIONS"]
 
 #: points where dg/du is this ill-conditioned are skipped (the law is not defined there)
@@ -242,34 +241,3 @@ def tracking_bound(law: Law, sim, reference_rate, alpha=None, horizon: float | N
                       note=f"{len(used)} of {len(half)} samples of the run's second half ({excluded} excluded: the "
                            "state leaves the region within T, or t + T is past the run); continuous-time bound, "
                            "the Euler step adds O(dt)")
-
-
-def error_bound(law: Law, points: int = 200, seed: int = 0, alpha: float | None = None) -> ErrorBound:
-    """``nu1``, ``nu2`` and ``nu1 + nu2 / alpha`` for a predictor law (see module doc)."""
-    model = law.model
-    if law.kind not in ("predictor", "predictor_ff"):
-        raise ValueError("the error bound is stated for the predictor laws")
-    cfg = model.controller.predictor
-    pred = predictor_function(model, cfg.method, cfg.steps)
-    T, p = law.defaults["T"], law.defaults["p"]
-    exact = plant_step(model, T)
-    xs, us, ps, f, h = plant_of(model).graphs(model.outputs)
-    h_fun = ca.Function("h", [xs, ps], [h])
-    rate = ca.Function("ydot", [xs, us, ps], [ca.jacobian(h, xs) @ f])
-    pts = sample_region(model, points, np.random.default_rng(seed))
-    nu1 = nu2 = 0.0
-    used = 0
-    inside = region_test(model)
-    for i in range(points):
-        x = np.array([pts[s][i] for s in model.x])
-        u = np.array([pts[s][i] for s in model.u])
-        x_end = np.array(exact(x, u, p)).ravel()
-        if not inside(*x_end, *u):
-            continue                    # the held input leaves the operating region within T
-        used += 1
-        y_true = np.array(h_fun(x_end, p)).ravel()
-        g = np.array(pred(x, u, p, T)[0]).ravel()
-        nu1 = max(nu1, float(np.linalg.norm(y_true - g)))
-        nu2 = max(nu2, float(np.linalg.norm(np.array(rate(x, u, p)).ravel())))
-    a = float(np.min(law.defaults["alpha"])) if alpha is None else float(alpha)
-    return ErrorBound(nu1, nu2, a, used)

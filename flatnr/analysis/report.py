@@ -37,18 +37,21 @@ from flatnr.core.plant import linearisation, output_function, parameter_vector, 
 from flatnr.analysis.local import (flat_prediction, local_stability, phi_eigenvalues, predictor_gains,
                     predictor_prediction)
 from flatnr.core.loader import exact_number
-from flatnr.analysis.lyapunov import error_bound, lyapunov_certificate
+from flatnr.analysis.lyapunov import ErrorBound, LyapunovCertificate, lyapunov_certificate, tracking_bound
 from flatnr.core.model import Model
 from flatnr.stability.nrpoly import (ChannelStability, alpha as ALPHA, analyse_channel, dnrc_stable, linear_nr_loop,
                                     set_intervals)
 from flatnr.stability.routh import is_hurwitz
+from flatnr.stability.sampled import ASSUMPTIONS as SAMPLED_ASSUMPTIONS, analyse_sampled, snrc_delta_set
 from flatnr.stability.routh_format import routh_latex
 from flatnr.sim.simulate import simulate
 from flatnr.core.timeout import attempt
 
 __all__ = ["report_data", "ReportError", "Report", "ChannelReport", "SnrcFacts", "DnrcFacts", "LinearLoopReport",
-           "LocalReport", "LyapunovReport", "Verdict", "channel_report"]
+           "LocalReport", "LyapunovReport", "Verdict", "SampledFacts", "channel_report", "sampled_facts"]
 
+LYAPUNOV_LATEX = (r"V = \tfrac12 |r(t+T) - g|^2,\quad \dot V = -e^\top \mathrm{diag}(\alpha)\, e "
+                  r"\le -2 \min_i \alpha_i\, V")
 #: time allowed for the exact Phi_alpha of a linearisation (a non-nilpotent A can make it slow)
 LINEARISED_SECONDS = 10.0
 
@@ -105,8 +108,35 @@ class DnrcFacts(_Record):
 
 
 @dataclass(frozen=True)
+class SampledFacts(_Record):
+    """The channel under the controller as implemented: Euler update every ``dt``, input held in between.
+
+    ``beta_*``/``alpha_*`` are the ends of the hull of the exact sampled DNRC stable set (None when it is
+    empty); ``snrc_stable`` is the sampled SNRC verdict at this ``delta`` (SNRC's own limit on
+    ``dt/T`` is ``snrc_delta_max``, None when no ``dt`` works).
+    """
+
+    delta: float
+    delta_exact: str
+    stable_set_latex: str
+    beta_lower: float | None
+    beta_upper: float | None
+    alpha_lower: float | None
+    alpha_upper: float | None
+    dnrc_stable: bool
+    snrc_stable: bool
+    snrc_delta_max: float | None
+    snrc_delta_max_latex: str | None
+    assumptions: str
+
+
+@dataclass(frozen=True)
 class ChannelReport(_Record):
-    """One flat channel: ``beta = alpha T`` and its verdict under the law (None: not a flat law)."""
+    """One flat channel: ``beta = alpha T`` and its verdict under the law (None: not a flat law).
+
+    ``stable`` is the sampled-data verdict (the controller as implemented, :class:`SampledFacts`);
+    ``stable_continuous`` the continuous-time one.
+    """
 
     output: str
     order: int
@@ -114,8 +144,10 @@ class ChannelReport(_Record):
     alpha: float
     beta: float
     stable: bool | None
+    stable_continuous: bool | None
     snrc: SnrcFacts
     dnrc: DnrcFacts
+    sampled: SampledFacts
 
 
 @dataclass(frozen=True)
@@ -133,11 +165,18 @@ class LinearLoopReport(_Record):
     conditions_latex: tuple[str, ...] = ()
     stable: bool = False
     error: str | None = None
+    numeric: bool = False                  # the exact analysis did not finish: eigenvalues of the numeric Phi_alpha
+    note: str = ""
+    spectral_abscissa: float | None = None
 
     def to_dict(self) -> dict:
         if self.error is not None:
             return {"error": self.error, "stable": self.stable, "source": self.source}
-        return {k: v for k, v in super().to_dict().items() if k != "error"}
+        if self.numeric:
+            return {"source": self.source, "numeric": True, "note": self.note, "stable": self.stable,
+                    "spectral_abscissa": self.spectral_abscissa}
+        return {k: v for k, v in super().to_dict().items()
+                if k not in ("error", "numeric", "note", "spectral_abscissa")}
 
 
 @dataclass(frozen=True)
@@ -161,16 +200,26 @@ class LocalReport(_Record):
 
 @dataclass(frozen=True)
 class LyapunovReport(_Record):
-    """The Lyapunov statement of the predictor laws and the error bound at the smallest alpha."""
+    """The Lyapunov statement of the predictor laws and the tracking bound along the report's response run.
+
+    ``nu1``/``nu2``/``bound`` are None when the bound cannot be computed honestly (``bound_note`` says why);
+    ``euler_ok``: the Euler-stepped law's first-order decrease condition ``0 < alpha_i dt < 2``.
+    """
 
     statement_latex: str
     proved: bool
     note: str
+    assumptions: str
     numeric_residual: float
-    nu1: float
-    nu2: float
-    bound: float
+    euler_ok: bool
+    nu1: float | None
+    nu2: float | None
+    bound: float | None
+    measured: float | None
     alpha: float
+    samples: int
+    excluded: int
+    bound_note: str
 
 
 @dataclass(frozen=True)
@@ -218,14 +267,32 @@ class Report(_Record):
         return out
 
 
-def channel_report(c, ch: ChannelStability, alpha: float, horizon: float, law: str) -> ChannelReport:
-    """One flat channel ``c`` (order ``ch.r``) at ``beta = alpha horizon`` under ``law``.
+def sampled_facts(r: int, alpha: float, horizon: float, dt: float) -> SampledFacts:
+    """The exact sampled-data facts of an order-``r`` channel at ``delta = dt / T`` (decimal texts made exact)."""
+    delta = exact_number(dt) / exact_number(horizon)
+    chan = analyse_sampled(r, delta)
+    lim = chan.limits
+    top = set_intervals(snrc_delta_set(r))
+    dmax = top[-1].sup if top else None
+    beta = exact_number(alpha) * exact_number(horizon)
+    return SampledFacts(float(delta), str(delta), sympy.latex(chan.stable_set), None if lim is None else lim[0],
+                        None if lim is None else lim[1], None if lim is None else lim[0] / horizon,
+                        None if lim is None else lim[1] / horizon, chan.contains(beta), chan.snrc_stable,
+                        None if dmax is None else float(sympy.N(dmax, 20)),
+                        None if dmax is None else sympy.latex(dmax), SAMPLED_ASSUMPTIONS)
 
-    ``stable``: :func:`flatnr.stability.nrpoly.dnrc_stable` for ``dnrc``, SNRC Hurwitz for
-    ``snrc``, None for the other laws.
+
+def channel_report(c, ch: ChannelStability, alpha: float, horizon: float, law: str, dt: float) -> ChannelReport:
+    """One flat channel ``c`` (order ``ch.r``) at ``beta = alpha horizon`` under ``law``, sampled at ``dt``.
+
+    ``stable``: the sampled-data verdict (:mod:`flatnr.stability.sampled`) for ``dnrc`` and ``snrc``;
+    ``stable_continuous``: :func:`flatnr.stability.nrpoly.dnrc_stable` for ``dnrc``, SNRC Hurwitz for
+    ``snrc``; both None for the other laws.
     """
     beta = alpha * horizon
-    stable = dnrc_stable(ch, beta) if law == "dnrc" else (ch.snrc_hurwitz if law == "snrc" else None)
+    cont = dnrc_stable(ch, beta) if law == "dnrc" else (ch.snrc_hurwitz if law == "snrc" else None)
+    sampled = sampled_facts(ch.r, alpha, horizon, dt)
+    stable = sampled.dnrc_stable if law == "dnrc" else (sampled.snrc_stable if law == "snrc" else None)
     thr = ch.beta_threshold_exact
     snrc = SnrcFacts(str(ch.snrc_poly), sympy.latex(ch.snrc_poly), ch.snrc_hurwitz, routh_latex(ch.snrc_routh, "sigma"))
     dnrc = DnrcFacts(str(ch.dnrc_poly), sympy.latex(ch.dnrc_poly), tuple(str(x) for x in ch.conditions),
@@ -233,7 +300,7 @@ def channel_report(c, ch: ChannelStability, alpha: float, horizon: float, law: s
                      None if thr is None else str(thr), None if thr is None else sympy.latex(thr),
                      sympy.latex(ch.stable_set), ch.alpha_stable, sympy.latex(ch.Q), sympy.latex(ch.P0),
                      routh_latex(ch.routh, "sigma"))
-    return ChannelReport(c.name, c.order, sympy.latex(c.output.expr), alpha, beta, stable, snrc, dnrc)
+    return ChannelReport(c.name, c.order, sympy.latex(c.output.expr), alpha, beta, stable, cont, snrc, dnrc, sampled)
 
 
 def _exact_matrix(M) -> sympy.Matrix:
@@ -269,8 +336,12 @@ def _linear_loop_data(model: Model, alphas, horizon: float, point=None) -> Linea
         loop = attempt(LINEARISED_SECONDS, linear_nr_loop, A, B, C, exact_number(horizon))
     except ValueError as exc:
         return LinearLoopReport(source, stable=False, error=str(exc))
+    except (NotImplementedError, ZeroDivisionError, TypeError, AttributeError) as exc:
+        # sympy's exact e^{AT} raises for some A (an irreducible characteristic polynomial)
+        return _numeric_loop(source, A, B, C, alphas, horizon, f"the exact analysis failed ({type(exc).__name__})")
     if loop is None:
-        return None
+        return _numeric_loop(source, A, B, C, alphas, horizon,
+                             f"the exact analysis did not finish in {LINEARISED_SECONDS:g} s")
     if len(set(alphas)) == 1:
         p = sympy.Poly(loop.char_poly.subs(ALPHA, exact_number(alphas[0])), loop.s)
         stable = bool(is_hurwitz(p))
@@ -283,6 +354,19 @@ def _linear_loop_data(model: Model, alphas, horizon: float, point=None) -> Linea
                             None if loop.Q is None else sympy.latex(loop.Q), sympy.latex(loop.P0),
                             loop.alpha_stable, loop.alpha_threshold, None if thr is None else sympy.latex(thr),
                             tuple(sympy.latex(c) for c in (loop.alpha_conditions or ())), stable)
+
+
+def _numeric_loop(source: str, A, B, C, alphas, horizon: float, why: str) -> LinearLoopReport:
+    """The labelled numeric fallback: eigenvalues of ``Phi_alpha`` from scipy's ``expm`` (error ~1e-13 relative)."""
+    try:
+        eig = predictor_prediction(np.array(A, float), np.array(B, float), np.array(C, float), np.array(alphas, float),
+                                   horizon, False)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        return LinearLoopReport(source, stable=False, error=f"{why}; numeric Phi_alpha failed too ({exc})")
+    abscissa = float(np.max(eig.real))
+    return LinearLoopReport(source, stable=bool(abscissa < 0), numeric=True, spectral_abscissa=abscissa,
+                            note=f"NUMERIC: {why}; Phi_alpha from e^(AT) and J(T) by scipy's expm (Van Loan), "
+                                 f"its eigenvalues at the chosen alpha: largest real part {abscissa:.6g}")
 
 
 def _local_data(ls) -> LocalReport:
@@ -374,8 +458,9 @@ def _in_float_set(st: sympy.Set, value: float) -> bool:
     return False
 
 
-def _response(lw, model, point, kind: str, alphas, horizon, dt) -> dict | None:
-    """Step response of the nonlinear loop: reference = nominal trajectory + 10 % of its scale (or 0.1)."""
+def _response_run(lw, model, point, alphas, horizon, dt):
+    """``(sim, ref_rate)`` of the step response of the nonlinear loop (None when it fails):
+    reference = nominal trajectory + 10 % of its scale (or 0.1)."""
     x0, u0 = point
     p = parameter_vector(model)
     duration = float(min(10.0, max(3.0, 20 * horizon)))
@@ -397,8 +482,16 @@ def _response(lw, model, point, kind: str, alphas, horizon, dt) -> dict | None:
 
     try:
         sim = simulate(lw, x0, u0, ref, duration, ref_rate, alpha=alphas, horizon=horizon, dt=dt)
-    except Exception:               # noqa: BLE001 - a failed simulation only drops the plot
+    except Exception:               # noqa: BLE001 - a failed simulation only drops the plot and the bound
         return None
+    return sim, ref_rate
+
+
+def _response(lw, run) -> dict | None:
+    """The plot data of the response run."""
+    if run is None:
+        return None
+    sim = run[0]
     stride = max(1, len(sim.t) // 400)
     rows = slice(None, None, stride)
     outs = [{"label": n, "reference": [float(v) for v in sim.ref[rows, i]], "values": [float(v) for v in sim.y[rows, i]]}
@@ -458,7 +551,7 @@ def report_data(model: Model, law: str | None = None, alpha=None, horizon: float
     _check_law(model, law, t, flat)
     if flat:
         chan_alphas = alphas if law in ("dnrc", "snrc") else list(cfg.alpha_per_output(len(t.channels)))
-        channels = tuple(channel_report(c, analyse_channel(c.order), a, horizon, law)
+        channels = tuple(channel_report(c, analyse_channel(c.order), a, horizon, law, dt)
                          for c, a in zip(t.channels, chan_alphas))
     else:
         channels = ()
@@ -470,12 +563,13 @@ def report_data(model: Model, law: str | None = None, alpha=None, horizon: float
     if law.startswith("predictor") and (linear or exact_linearisation):
         loop = _linear_loop_data(model, alphas, horizon, point)
     stable, basis = _verdict(law, channels, loop, linear, ls, dt)
-    lyap = _lyapunov(model, lw, alphas) if law.startswith("predictor") else None
+    run = _response_run(lw, model, point, alphas, horizon, dt) if plots or law.startswith("predictor") else None
+    lyap = _lyapunov(model, lw, alphas, horizon, dt, run) if law.startswith("predictor") else None
     plot_data = None
     if plots:
         plot_data = {"root_locus": _root_locus(law, t, model, alphas, horizon, point),
                      "stability_region": _region(law, t, model, alphas, horizon, point),
-                     "response": _response(lw, model, point, ls.kind, alphas, horizon, dt)}
+                     "response": _response(lw, run)}
     verdict = Verdict(law, alphas[0] if len(set(alphas)) == 1 else tuple(alphas), tuple(alphas), horizon, dt,
                       bool(stable), basis)
     return Report("flatnr", __version__, model.name, model.source.rsplit("/", 1)[-1], model.description.strip(),
@@ -517,9 +611,12 @@ def _verdict(law: str, channels, loop, linear: bool, ls, dt: float) -> tuple[boo
     basis = []
     if law in ("dnrc", "snrc"):
         exact_ok = all(c.stable for c in channels)
-        basis.append(("every channel's " + ("SNRC polynomial is Hurwitz" if law == "snrc" else
-                                             "beta = alpha T lies in the exact stable set"))
-                     if exact_ok else "some channel fails its exact Hurwitz condition")
+        basis.append(("every channel's sampled loop (Euler update at dt, input held) is Schur stable: "
+                      + ("SNRC at dt/T" if law == "snrc" else "beta = alpha T in the exact sampled stable set")
+                      + (" (continuous-time condition: " + ("holds" if all(c.stable_continuous for c in channels)
+                                                            else "fails") + ")"))
+                     if exact_ok else "some channel fails its exact sampled-data condition"
+                     + (" (the continuous-time one holds)" if all(c.stable_continuous for c in channels) else ""))
         stable = exact_ok and ls.stable
     elif loop is not None and linear:
         stable = bool(loop.stable) and ls.stable
@@ -533,13 +630,21 @@ def _verdict(law: str, channels, loop, linear: bool, ls, dt: float) -> tuple[boo
     return bool(stable), "; ".join(basis)
 
 
-def _lyapunov(model: Model, lw, alphas) -> LyapunovReport:
-    """The Lyapunov certificate of the model and the error bound of ``lw`` at the smallest alpha."""
+def _lyapunov(model: Model, lw, alphas, horizon: float, dt: float, run) -> LyapunovReport:
+    """The Lyapunov certificate of the model and the tracking bound along the response run."""
     cert = lyapunov_certificate(model, points=100)
-    bound = error_bound(lw, points=100, alpha=min(alphas))
-    return LyapunovReport(r"V = \tfrac12 |r(t+T) - g|^2,\quad \dot V = -2\alpha V", cert.proved,
-                          cert.symbolic_note, cert.numeric_max_residual, bound.nu1, bound.nu2, bound.bound,
-                          bound.alpha)
+    if run is None:
+        bound = ErrorBound(None, None, float(min(alphas)), 0, note="not computed: the response run failed")
+    elif lw.kind != "predictor":
+        bound = ErrorBound(None, None, float(min(alphas)), 0,
+                           note="not computed: the bound is stated for the plain predictor law; with the "
+                                "feedforward term e' = -diag(alpha) e and the error is the prediction error alone")
+    else:
+        bound = tracking_bound(lw, run[0], run[1], alpha=alphas, horizon=horizon)
+    return LyapunovReport(LYAPUNOV_LATEX, cert.proved, cert.symbolic_note, cert.assumptions,
+                          cert.numeric_max_residual, LyapunovCertificate.euler_condition(alphas, dt),
+                          bound.nu1, bound.nu2, bound.bound, bound.measured, bound.alpha, bound.points,
+                          bound.excluded, bound.note)
 
 
 def _point(ls, model: Model):

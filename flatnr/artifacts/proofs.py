@@ -12,12 +12,15 @@ passed/failed against their tolerance), so regeneration is byte-identical and
 """
 from __future__ import annotations
 
+import copy
 import json
 import os
+from functools import lru_cache
 from collections.abc import Iterable
 from importlib import resources
 
 import jinja2
+import numpy as np
 import sympy
 
 from flatnr.core.version import __version__
@@ -28,8 +31,11 @@ from flatnr.core.parallel import process_map
 from flatnr.flat.derive import derive_transform
 from flatnr.core.jets import split_jet
 from flatnr.core.loader import exact_number, load_model
-from flatnr.stability.nrpoly import analyse_channel, dnrc_char_poly, dnrc_stable, linear_nr_loop
+from flatnr.analysis.sampled_check import boundary_runs
+from flatnr.stability.nrpoly import analyse_channel, dnrc_char_poly, dnrc_stable, linear_nr_loop, set_intervals
 from flatnr.stability.routh import routh_table
+from flatnr.stability.orders import general_order_proofs
+from flatnr.stability.sampled import analyse_sampled, snrc_delta_set
 from flatnr.stability.routh_format import condition_latex, poly_latex, routh_latex, routh_rows
 from flatnr.core.timeout import attempt
 
@@ -252,28 +258,99 @@ def _closed_loop(model, t) -> dict:
            "spectral_radius": f"{loc.spectral_radius:.4f}", "local_stable": loc.stable,
            "predicted_label": loc.predicted_label,
            "mismatch": None if loc.max_mismatch is None else f"{loc.max_mismatch:.2g}",
-           "flat_laws": _flat_laws(t) if t is not None and t.flat else [], "lyapunov": None}
+           "flat_laws": _flat_laws(t) if t is not None and t.flat else [], "lyapunov": None,
+           "horizon": f"{rep.verdict.horizon:g}", "dt": f"{rep.verdict.dt:g}",
+           "sampled": [_sampled_entry(c) for c in rep.channels]}
     lyap = rep.lyapunov
     if lyap is not None:
-        out["lyapunov"] = {"proved": lyap.proved, "note": lyap.note, "nu1": f"{lyap.nu1:.2g}",
-                           "nu2": f"{lyap.nu2:.3g}", "bound": f"{lyap.bound:.3g}", "alpha": f"{lyap.alpha:g}"}
+        fmt = lambda v, spec: None if v is None else format(v, spec)     # noqa: E731
+        out["lyapunov"] = {"proved": lyap.proved, "note": lyap.note, "assumptions": lyap.assumptions,
+                           "euler_ok": lyap.euler_ok, "nu1": fmt(lyap.nu1, ".2g"), "nu2": fmt(lyap.nu2, ".3g"),
+                           "bound": fmt(lyap.bound, ".3g"), "measured": fmt(lyap.measured, ".3g"),
+                           "alpha": f"{lyap.alpha:g}", "samples": lyap.samples, "excluded": lyap.excluded,
+                           "bound_note": lyap.bound_note}
     return out
 
 
+def _sampled_entry(c) -> dict:
+    """One channel's sampled-data facts at the default dt and T (deterministic text)."""
+    sm = c.sampled
+    return {"output": c.output, "order": c.order, "delta": sm.delta_exact, "stable_set": f"${sm.stable_set_latex}$",
+            "alpha_range": None if sm.alpha_lower is None else f"({sm.alpha_lower:.4g}, {sm.alpha_upper:.4g})",
+            "dnrc_stable": sm.dnrc_stable, "snrc_stable": sm.snrc_stable,
+            "snrc_delta_max": None if sm.snrc_delta_max_latex is None else f"${sm.snrc_delta_max_latex}$",
+            "continuous_dnrc_stable": dnrc_stable(analyse_channel(c.order), c.beta)}
+
+
 def orders_data(rmax: int = 8) -> dict:
-    """Per-order results for ``r = 1..rmax``: the orders.md context and the orders.json content."""
+    """Per-order results for ``r = 1..rmax``: the orders.md context and the orders.json content.
+
+    Deterministic and model-independent (seconds: exact sampled sets, boundary simulations), so it is
+    computed once per process; the caller gets its own copy.
+    """
+    return copy.deepcopy(_orders_data(rmax))
+
+
+@lru_cache(maxsize=2)
+def _orders_data(rmax: int) -> dict:
     rows = []
     for ch in (analyse_channel(r) for r in range(1, rmax + 1)):
         rows.append({"r": ch.r, "snrc": ch.snrc_hurwitz, "conditions": _conditions(ch.conditions),
                      "stable_set": f"${sympy.latex(ch.stable_set)}$", "threshold": _threshold(ch),
                      "alpha_stable": ch.alpha_stable})
     return {"generated_by": HEADER, "version": __version__, "rows": rows,
-            "orders": [_order_entry(r) for r in range(1, rmax + 1)]}
+            "orders": [_order_entry(r) for r in range(1, rmax + 1)],
+            "sampled": _sampled_table(), "sampled_deltas": list(SAMPLED_DELTAS), "general": _general_proofs(),
+            "boundary": _boundary_table()}
+
+
+#: dt/T values of the sampled-data table, and the orders and values whose limits are simulated
+SAMPLED_ORDERS, SAMPLED_DELTAS = range(1, 7), ("1/10", "1/20", "1/80", "1/500")
+BOUNDARY_ORDERS, BOUNDARY_DELTAS = range(1, 5), ("1/20", "1/80")
+
+
+def _sampled_table() -> list[dict]:
+    rows = []
+    for r in SAMPLED_ORDERS:
+        cont = analyse_channel(r).beta_threshold
+        snrc = set_intervals(snrc_delta_set(r))
+        row = {"r": r, "continuous": "none" if cont is None else f"{cont:.4g}",
+               "snrc_delta_max": f"${sympy.latex(snrc[-1].sup)}$" if snrc else "none", "cells": []}
+        for d in SAMPLED_DELTAS:
+            chan = analyse_sampled(r, sympy.Rational(d))
+            lim = chan.limits
+            row["cells"].append("empty" if lim is None else f"({lim[0]:.4g}, {lim[1]:.4g})")
+        rows.append(row)
+    return rows
+
+
+def _general_proofs() -> dict:
+    g = general_order_proofs()
+    return {"snrc_delta3": f"${sympy.latex(g.snrc_delta3)}$", "dnrc_delta3": f"${sympy.latex(g.dnrc_delta3)}$",
+            "dnrc_delta5": f"${sympy.latex(g.dnrc_delta5)}$", "dnrc_f": f"${sympy.latex(g.dnrc_f)}$",
+            "dnrc_f_discriminant": f"${sympy.latex(g.dnrc_f_discriminant)}$",
+            "snrc_negative_from": g.snrc_negative_from, "snrc_zero_at": ", ".join(map(str, g.snrc_zero_at)),
+            "dnrc_f_positive_from": g.dnrc_f_positive_from}
+
+
+def _boundary_table() -> list[dict]:
+    rows = []
+    for r in BOUNDARY_ORDERS:
+        for d in BOUNDARY_DELTAS:
+            for run in boundary_runs(r, float(sympy.Rational(d))):
+                rows.append({"r": r, "delta": d, "end": run.end, "factor": f"{run.factor:g}",
+                             "beta": f"{run.beta:.4g}", "rho": f"{run.spectral_radius:.6f}", "steps": run.steps,
+                             "growth": "diverged" if not np.isfinite(run.growth_per_step) else f"{run.growth_per_step:.3e}",
+                             "predicted": "stable" if run.predicted_stable else "unstable",
+                             "measured": "stable" if run.measured_stable else "unstable", "agrees": run.agrees})
+    return rows
 
 
 def _orders_json(data: dict) -> str:
     facts = [{k: v for k, v in o.items() if k != "tex"} for o in data["orders"]]
-    return json.dumps({"generated_by": HEADER, "version": data["version"], "orders": facts},
+    return json.dumps({"generated_by": HEADER, "version": data["version"], "orders": facts,
+                       "sampled": {"deltas": list(SAMPLED_DELTAS), "rows": data["sampled"]},
+                       "general": data["general"], "boundary": data["boundary"]},
                       indent=2, sort_keys=True) + "\n"
 
 

@@ -48,7 +48,7 @@ z = sp.Symbol("z")
 w = sp.Symbol("w")
 delta = sp.Symbol("delta", positive=True)
 
-ASSUMPTIONS = ("sampled data: the controller's forward-Euler update every dt with the new v applied at once and "
+ASSUMPTIONS = ("the controller's forward-Euler update every dt with the new v applied at once and "
                "held until the next sample (zero-order hold); exact for a chain of integrators y^(r) = v, O(dt) "
                "for a nonlinear flat plant (the held quantity is then u); one alpha per channel")
 
