@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from flatnr import __version__
-from flatnr.artifacts.render import FORMATS, _tex_escape, render_report
+from flatnr.artifacts.render import latex_to_mathml, FORMATS, _tex_escape, render_report
 
 T, ALPHA = 0.2, 20.0
 
@@ -130,13 +130,14 @@ def test_html_is_self_contained_with_three_images(html):
     assert "<style>" in html and html.rstrip().endswith("</html>")
 
 
-def test_html_shows_math_as_latex_source_and_escapes_text(data):
+def test_html_shows_math_as_mathml_and_escapes_text(data):
     data["description"] = "a <b>bold</b> & risky description"
     data["plots"] = None
     text = render_report(data, "html")
     assert "a &lt;b&gt;bold&lt;/b&gt; &amp; risky description" in text
-    assert r"\(\beta &gt; 1\)" in text
-    assert r"\dot V = -2\alpha V" in text
+    assert latex_to_mathml(r"\beta > 1") in text and latex_to_mathml(r"\dot V = -2\alpha V") in text
+    assert "\\(" not in text and "\\[" not in text and "\\beta" not in text     # no LaTeX source left
+    assert "<script" not in text and "http" not in text.split("-->", 1)[1]
 
 
 def test_html_skips_missing_plots(data):
@@ -219,10 +220,13 @@ def test_linear_loop_section(data, fmt):
                            "alpha_stable": True, "alpha_threshold": 0.5, "alpha_threshold_latex": r"\frac{1}{2}",
                            "conditions_latex": [r"\alpha > 0"], "stable": True}
     text = render_report(data, fmt)
-    amp = "&amp;" if fmt == "html" else "&"
     assert "Linear closed loop" in text and "linear plant" in text
-    assert rf"\Phi_\alpha = \left[\begin{{matrix}}0 {amp} 1\\- \alpha {amp} - \alpha\end{{matrix}}\right]" in text
-    assert r"\frac{1}{2}" in text and "P_0(s) = s^{2}" in text
+    phi = r"\Phi_\alpha = \left[\begin{matrix}0 & 1\\- \alpha & - \alpha\end{matrix}\right]"
+    if fmt == "html":               # formulas arrive as MathML
+        assert latex_to_mathml(phi, display=True) in text and latex_to_mathml(r"\frac{1}{2}") in text
+        assert latex_to_mathml("P_0(s) = s^{2}") in text
+    else:
+        assert phi in text and r"\frac{1}{2}" in text and "P_0(s) = s^{2}" in text
     data["linear_loop"].update(Q_latex=None, alpha_threshold=None, alpha_threshold_latex=None, alpha_stable=None)
     text = render_report(data, fmt)
     assert "no single-speedup decomposition" in text
@@ -303,3 +307,13 @@ def test_tex_compiles_with_pdflatex(data, tmp_path, flat):
                             timeout=120)
     assert result.returncode == 0, result.stdout[-3000:]
     assert (tmp_path / "report.pdf").stat().st_size > 0
+
+
+def test_html_math_conversion_never_reads_text_fields_as_latex(data):
+    # a description (from a model file) with LaTeX delimiters and markup stays escaped text
+    data["description"] = r"\(<img src=x onerror=alert(1)>\) and \[\alpha\]"
+    data["plots"] = None
+    text = render_report(data, "html")
+    assert "<img src=x" not in text and r"\(&lt;img src=x onerror=alert(1)&gt;\)" in text
+    body = text.split("<body>", 1)[1]
+    assert body.count("<math") > 5 and r"\[\alpha\]" in body

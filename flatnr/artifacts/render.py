@@ -9,8 +9,10 @@ package data; formulas arrive pre-rendered as LaTeX (keys ending ``_latex``)
 and are placed verbatim in math mode.
 
 * ``md``: headings, tables and ``$...$`` math; no images.
-* ``html``: one file with inline CSS and the plots as ``data:`` URIs; math is
-  shown as LaTeX source inside ``\\( \\)``; no external resources at all.
+* ``html``: one file with inline CSS and the plots as ``data:`` URIs; every
+  formula is converted to MathML when the file is written (latex2mathml), so
+  browsers render it offline, without a script or a CDN; long condition lists
+  are collapsed behind their summary; no external resources at all.
 * ``tex``: a standalone ``article`` that compiles with pdflatex (amsmath
   only); text fields are escaped for LaTeX.
 
@@ -44,6 +46,7 @@ required, a missing top-level section is treated as absent):
 from __future__ import annotations
 
 import math
+import html
 import re
 from collections.abc import Mapping
 from functools import cache
@@ -311,6 +314,41 @@ def _context(data: Mapping, fmt: str) -> dict:
             "eigen_rows": _eigen_rows(d["local"]), "images": _images(d["plots"]) if fmt == "html" else []}
 
 
+_MATH = re.compile(r"\\\((.+?)\\\)|\\\[(.+?)\\\]", re.S)
+#: the template's math containers: only formulas inside them are converted (text fields, which may come
+#: from a model file, are never read as LaTeX)
+_CONTAINER = re.compile(r'(<(span|div|td) class="math[^"]*">)(.*?)(</\2>)', re.S)
+
+
+def latex_to_mathml(latex: str, display: bool = False) -> str:
+    """One formula as MathML (``<math>``), for browsers to render without scripts.
+
+    latex2mathml (a small, pure-Python converter) is used rather than a JavaScript renderer,
+    so that the self-contained HTML shows math offline and without running code.
+    """
+    import latex2mathml.converter
+
+    out = latex2mathml.converter.convert(latex.strip(), display="block" if display else "inline")
+    # the HTML parser puts <math> in the MathML namespace itself: the xmlns attribute (a URI, not a fetch) goes
+    return out.replace(' xmlns="http://www.w3.org/1998/Math/MathML"', "", 1)
+
+
+def mathml_html(text: str) -> str:
+    """Replace the ``\\( ... \\)`` and ``\\[ ... \\]`` of a rendered page's math containers by MathML.
+
+    The page was rendered with autoescape, so the LaTeX inside is HTML-escaped (``&amp;`` in
+    array rows, ``&lt;`` in conditions) and is unescaped before conversion.
+    """
+    def convert(match: re.Match) -> str:
+        inline, block = match.group(1), match.group(2)
+        latex = html.unescape(inline if inline is not None else block)
+        return latex_to_mathml(latex, display=block is not None)
+
+    def container(match: re.Match) -> str:
+        return match.group(1) + _MATH.sub(convert, match.group(3)) + match.group(4)
+    return _CONTAINER.sub(container, text)
+
+
 def render_report(data: Mapping, fmt: str) -> str:
     """Render a stability report.
 
@@ -350,4 +388,6 @@ def render_report(data: Mapping, fmt: str) -> str:
         text = _env(fmt).get_template(f"report.{fmt}.j2").render(**context)
     except jinja2.UndefinedError as exc:
         raise ValueError(f"report data is incomplete: {exc.message}") from None
+    if fmt == "html":
+        text = mathml_html(text)
     return text.rstrip("\n") + "\n"
