@@ -42,3 +42,18 @@ def __getattr__(name: str):
 
 def __dir__():
     return sorted(__all__)
+
+
+def _register_notebook_display() -> None:
+    """Inside a running IPython (Jupyter), models, transforms, reports and verifications display as HTML."""
+    import sys
+
+    ipython = sys.modules.get("IPython")
+    if ipython is None or getattr(ipython, "get_ipython", lambda: None)() is None:
+        return
+    from flatnr.artifacts.notebook import register
+
+    register()
+
+
+_register_notebook_display()
