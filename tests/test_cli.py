@@ -35,4 +35,5 @@ def test_not_flat_exits_1_with_reason(capsys):
 
 def test_timeout_exits_1_with_message(capsys):
     assert main(["check", "models/quadrotor.toml", "--timeout", "0.3"]) == 1
-    assert "not found within 0.3 s" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "within 0.3 s (raise --timeout to allow more time)" in err and "Traceback" not in err

@@ -1,12 +1,21 @@
-"""The CLI on malformed and hostile model files: exit code 2, a message, never a traceback.
+"""The CLI on malformed and hostile input: the documented exit code, a message, never a traceback.
 
 Every file in ``tests/bad_models/`` holds one mistake; ``tests/bad_models/EXPECTED.toml``
-maps each file name to a fragment its error message must contain. Validation
-fails before any flatness derivation starts, so each run takes milliseconds.
+maps each file name to a fragment its error message must contain: a string (every command
+that reads a model refuses the file at load time, exit 2) or a table
+``{ message = "...", exit = 2, command = ["report", ...] }`` (only the listed commands are
+checked: a cap or a problem that only their work meets; without ``command`` every command).
+The generated files come from tests/make_bad_models.py.  Load-time validation fails before
+any flatness derivation starts, so each of those runs takes milliseconds.  Below: the
+file-system cases (FIFO, folder, /proc, read-only and missing folders) for the model, the
+CSV reference, --out and --plot, the exit codes 3 and 4, the command-line caps and --timeout.
 """
 from __future__ import annotations
 
 from conftest import time_limit
+import errno
+import os
+import re
 import subprocess
 import sys
 import time
@@ -22,14 +31,31 @@ from flatnr.cli import main
 TESTS = Path(__file__).resolve().parent
 REPO = TESTS.parent
 BAD = TESTS / "bad_models"
-EXPECTED = tomllib.loads((BAD / "EXPECTED.toml").read_text(encoding="utf-8"))
+EXPECTED_RAW = tomllib.loads((BAD / "EXPECTED.toml").read_text(encoding="utf-8"))
 UNICYCLE = REPO / "models" / "unicycle.toml"
+DOUBLE_INTEGRATOR = REPO / "models" / "double_integrator.toml"
 TIME_LIMIT = 2.0
+#: the commands that read a model file
+MODEL_COMMANDS = ("check", "report", "codegen", "verify", "sweep", "robustness")
+
+
+def _entry(value) -> tuple[str, int, tuple[str, ...] | None]:
+    """(fragment, exit code, commands or None for every command) of one EXPECTED.toml entry."""
+    if isinstance(value, str):
+        return value, 2, None
+    command = value.get("command")
+    return value["message"], int(value.get("exit", 2)), (None if command is None else
+                                                        tuple([command] if isinstance(command, str) else command))
+
+
+ENTRIES = {name: _entry(value) for name, value in EXPECTED_RAW.items()}
+EXPECTED = {name: entry[0] for name, entry in ENTRIES.items()}
 
 # Files that expose loader bugs: the CLI crashes with a Python traceback instead of exit 2.
 KNOWN_BUGS: dict[str, str] = {}  # file name -> reason, for loader bugs not fixed yet
 # A handful also run as a separate process through `python -m flatnr.cli`.
-SUBPROCESS_FILES = ["attribute_access.toml", "huge_power.toml", "non_utf8.toml", "deep_toml_nesting.toml"]
+SUBPROCESS_FILES = ["attribute_access.toml", "huge_power.toml", "non_utf8.toml", "deep_toml_nesting.toml",
+                    "hex_parameter.toml", "product_underflow.toml"]
 
 
 def bad_files() -> list[str]:
@@ -78,7 +104,17 @@ _PROCESS_RUNS: dict[tuple[str, ...], tuple] = {}
 def _process_cases(tmp: Path) -> list[tuple[str, ...]]:
     return ([("check", str(BAD / name)) for name in SUBPROCESS_FILES]
             + [("check", str(tmp / "nope.toml")), ("--version",),
-               ("check", "models/unicycle.toml", "--timeout", "-1")])
+               ("check", "models/unicycle.toml", "--timeout", "-1"),
+               ("check", str(tmp / "fifo.toml")),
+               ("report", str(DOUBLE_INTEGRATOR), "--out", str(tmp / "fifo.toml")),
+               ("verify", str(DOUBLE_INTEGRATOR), "--reference", str(tmp / "fifo.csv")),
+               ("verify", str(DOUBLE_INTEGRATOR), "--plot", str(tmp / "missing" / "v.png"))])
+
+
+def _make_fifos(tmp: Path) -> None:
+    for name in ("fifo.toml", "fifo.csv"):
+        if not (tmp / name).exists():
+            os.mkfifo(tmp / name)
 
 
 @pytest.fixture(scope="module")
@@ -89,6 +125,7 @@ def process_tmp(tmp_path_factory):
 def run_process(tmp: Path, *args):
     """Result of ``python -m flatnr.cli *args`` as (CompletedProcess, seconds)."""
     if not _PROCESS_RUNS:
+        _make_fifos(tmp)
         cases = _process_cases(tmp)
         with ThreadPoolExecutor(max_workers=3) as pool:
             _PROCESS_RUNS.update(zip(cases, pool.map(_spawn, cases)))
@@ -97,13 +134,33 @@ def run_process(tmp: Path, *args):
 
 # ------------------------------------------------------------------ the bad_models folder
 
-def test_at_least_25_bad_models():
-    assert len(bad_files()) >= 25
+def test_at_least_150_bad_models():
+    assert len(bad_files()) >= 150
 
 
 def test_expected_lists_exactly_the_bad_models():
     assert sorted(EXPECTED) == bad_files()
-    assert all(isinstance(v, str) and v for v in EXPECTED.values())
+    for name, (fragment, code, commands) in ENTRIES.items():
+        assert isinstance(fragment, str) and fragment, name
+        assert code in (1, 2, 3), name
+        assert commands is None or (commands and set(commands) <= set(MODEL_COMMANDS)), name
+
+
+def test_the_generator_reproduces_the_generated_files():
+    """tests/make_bad_models.py wrote the generated files: they are what it writes now."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("make_bad_models", TESTS / "make_bad_models.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    for name, content, fragment, code, command in gen.CASES:
+        data = content if isinstance(content, bytes) else content.encode("utf-8")
+        assert (BAD / name).read_bytes() == data, name
+        assert ENTRIES[name] == (fragment, code, None if command is None else tuple(command)), name
+
+
+def applies(name: str, command: str) -> bool:
+    commands = ENTRIES[name][2]
+    return commands is None or command in commands
 
 
 def test_known_bugs_are_bad_models():
@@ -111,16 +168,17 @@ def test_known_bugs_are_bad_models():
     assert set(SUBPROCESS_FILES) <= set(bad_files())
 
 
-@pytest.mark.parametrize("name", marked(bad_files()))
+@pytest.mark.parametrize("name", marked([n for n in bad_files() if applies(n, "check")]))
 def test_check_bad_model_in_process(capsys, name):
     path = str(BAD / name)
+    fragment, expected, commands = ENTRIES[name]
     code, out, err, elapsed = run_in_process(capsys, ["check", path])
-    assert code == 2, err
+    assert code == expected, err
     assert out == ""
     assert path in err
-    assert EXPECTED[name] in err
+    assert fragment in err
     assert "Traceback" not in out + err
-    assert elapsed < time_limit(TIME_LIMIT)
+    assert elapsed < time_limit(TIME_LIMIT if commands is None else 5 * TIME_LIMIT)
 
 
 @pytest.mark.parametrize("name", marked(SUBPROCESS_FILES))
@@ -259,19 +317,25 @@ def test_unknown_command_exits_2(capsys):
                                      ["verify", "--plot", "{out}/v.png"], ["robustness"],
                                      ["sweep", "--alpha", "1:10:2", "--horizon", "0.1:1:2", "--out", "{out}/s.csv"]])
 def test_every_writing_command_rejects_every_bad_model(capsys, tmp_path, command):
-    """exit 2, the file in the message, no traceback, nothing written, within the time limit."""
+    """The expected exit code and fragment, the file in the message, no traceback, nothing written,
+    within the time limit (load-time refusals: milliseconds)."""
+    checked = 0
     for name in bad_files():
-        if name in KNOWN_BUGS:
+        if name in KNOWN_BUGS or not applies(name, command[0]):
             continue
+        fragment, expected, commands = ENTRIES[name]
         out = tmp_path / name.replace(".", "_")
         out.mkdir()
         path = str(BAD / name)
         args = [command[0], path] + [a.format(out=out) for a in command[1:]]
         code, stdout, err, elapsed = run_in_process(capsys, args)
-        assert code == 2, (name, err)
+        assert code == expected, (name, err)
+        assert fragment in err, (name, err)
         assert path in err and "Traceback" not in stdout + err, (name, err)
         assert list(out.iterdir()) == [], (name, list(out.iterdir()))
-        assert elapsed < time_limit(TIME_LIMIT), (name, elapsed)
+        assert elapsed < time_limit(TIME_LIMIT if commands is None else 5 * TIME_LIMIT), (name, elapsed)
+        checked += 1
+    assert checked >= 150
 
 
 @pytest.mark.parametrize("command", [["report"], ["verify"], ["robustness"],
@@ -285,3 +349,325 @@ def test_a_law_some_command_cannot_run_is_refused_at_load_time_by_every_command(
     assert (code, stdout) == (2, "")
     assert f"{path}: controller.law (line 13): the koopman law cannot be named in a model file" in err
     assert "choose one of dnrc, snrc, predictor, predictor_ff" in err and "Traceback" not in err
+
+
+# ------------------------------------------------------------------ file-system cases
+
+def _di_args(command: str, out: Path) -> list[str]:
+    """A command on the double integrator whose work is quick, writing into ``out``."""
+    return {"check": ["check", str(DOUBLE_INTEGRATOR)],
+            "report": ["report", str(DOUBLE_INTEGRATOR)],
+            "verify": ["verify", str(DOUBLE_INTEGRATOR), "--duration", "1"],
+            "robustness": ["robustness", str(DOUBLE_INTEGRATOR), "--duration", "1"],
+            "codegen": ["codegen", str(DOUBLE_INTEGRATOR), "--target", "c", "--out", str(out / "gen")],
+            "sweep": ["sweep", str(DOUBLE_INTEGRATOR), "--alpha", "5:10:2", "--horizon", "0.2:0.3:2",
+                      "--duration", "1"]}[command]
+
+
+@pytest.mark.parametrize("command", MODEL_COMMANDS)
+def test_a_fifo_as_model_file_is_refused_without_blocking(capsys, tmp_path, command):
+    fifo = tmp_path / "model.toml"
+    os.mkfifo(fifo)
+    args = _di_args(command, tmp_path)
+    args[1] = str(fifo)
+    code, out, err, elapsed = run_in_process(capsys, args)
+    assert (code, out) == (2, ""), err
+    assert f"{fifo}: is a FIFO (named pipe), not a regular file" in err and "Traceback" not in err
+    assert elapsed < time_limit(TIME_LIMIT)
+
+
+@pytest.mark.parametrize("command", MODEL_COMMANDS)
+def test_a_folder_and_a_proc_path_as_model_file(capsys, tmp_path, command):
+    args = _di_args(command, tmp_path)
+    args[1] = str(tmp_path)
+    code, out, err, _ = run_in_process(capsys, args)
+    assert (code, out) == (2, "") and "is a directory, not a model file" in err, err
+    args[1] = "/proc/self/status"            # a regular file of /proc: read, and refused as TOML
+    code, out, err, _ = run_in_process(capsys, args)
+    assert (code, out) == (2, "") and "/proc/self/status: not valid TOML" in err, err
+    assert "Traceback" not in err
+
+
+def test_a_model_file_that_cannot_be_read_is_the_environment(capsys, tmp_path, monkeypatch):
+    from flatnr.core import loader
+    path = tmp_path / "m.toml"
+    path.write_text(DOUBLE_INTEGRATOR.read_text())
+
+    def denied(*a, **k):
+        raise PermissionError(errno.EACCES, "Permission denied", str(path))
+    monkeypatch.setattr(loader.os, "open", denied)
+    code, out, err, _ = run_in_process(capsys, ["check", str(path)])
+    assert (code, out) == (3, "") and f"{path}: cannot read the file: Permission denied" in err, err
+
+
+def test_a_utf8_byte_order_mark_is_accepted(capsys, tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + DOUBLE_INTEGRATOR.read_bytes())
+    code, out, err, _ = run_in_process(capsys, ["check", str(path), "--points", "20"])
+    assert code == 0, err
+    assert "flat: yes" in out
+
+
+OUTPUTS = {  # command -> (arguments writing FILE, what the file must be called)
+    "report": lambda f: ["report", str(DOUBLE_INTEGRATOR), "--out", f],
+    "verify": lambda f: ["verify", str(DOUBLE_INTEGRATOR), "--duration", "1", "--plot", f],
+    "sweep-out": lambda f: _di_args("sweep", Path(f).parent) + ["--out", f],
+    "sweep-plot": lambda f: _di_args("sweep", Path(f).parent) + ["--plot", f],
+}
+SUFFIX = {"report": ".md", "verify": ".png", "sweep-out": ".csv", "sweep-plot": ".png"}
+
+
+def _never(*a, **k):
+    raise AssertionError("the command started its work before checking its output")
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Fail if a command reaches its simulation or analysis (the outputs are checked before)."""
+    import flatnr.analysis.report as report
+    import flatnr.analysis.sweep as sweep
+    import flatnr.sim.verify as verify
+    monkeypatch.setattr(report, "report_data", _never)
+    monkeypatch.setattr(verify, "verify", _never)
+    monkeypatch.setattr(sweep, "run_sweep", _never)
+
+
+@pytest.mark.parametrize("which", sorted(OUTPUTS))
+def test_an_output_that_is_a_folder_or_a_fifo_is_refused_before_the_work(capsys, tmp_path, which, no_work):
+    folder = tmp_path / ("dir" + SUFFIX[which])
+    folder.mkdir()
+    code, out, err, _ = run_in_process(capsys, OUTPUTS[which](str(folder)))
+    assert code == 2 and f"{folder}: is a folder; give a file name for the output" in err, err
+    assert "not generated by flatnr" not in err
+    fifo = tmp_path / ("fifo" + SUFFIX[which])
+    os.mkfifo(fifo)
+    code, out, err, elapsed = run_in_process(capsys, OUTPUTS[which](str(fifo)))
+    assert code == 2 and f"{fifo}: is a FIFO (named pipe), not a regular file" in err, err
+    assert elapsed < time_limit(TIME_LIMIT) and "Traceback" not in err
+
+
+@pytest.mark.parametrize("which", sorted(OUTPUTS))
+def test_a_missing_output_folder_is_the_environment_before_the_work(capsys, tmp_path, which, no_work):
+    target = tmp_path / "missing" / ("out" + SUFFIX[which])
+    code, out, err, elapsed = run_in_process(capsys, OUTPUTS[which](str(target)))
+    assert code == 3, err
+    assert f"{target}: the folder {target.parent} does not exist; create it first" in err
+    assert not target.parent.exists() and elapsed < time_limit(TIME_LIMIT)
+
+
+@pytest.mark.parametrize("which", sorted(OUTPUTS))
+def test_an_unwritable_output_folder_is_the_environment(capsys, tmp_path, which, no_work):
+    for folder in ("/proc/self", "/sys/kernel"):        # no file can be created there, even by root
+        if not os.path.isdir(folder):
+            continue
+        target = os.path.join(folder, "flatnr-out" + SUFFIX[which])
+        code, out, err, _ = run_in_process(capsys, OUTPUTS[which](target))
+        assert code == 3, err
+        assert f"{target}: cannot write in the folder {folder}: " in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("which", sorted(OUTPUTS))
+def test_a_read_only_folder_is_the_environment(capsys, tmp_path, monkeypatch, which, no_work):
+    import tempfile
+
+    def read_only(*a, **k):
+        raise OSError(errno.EROFS, "Read-only file system")
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    target = tmp_path / ("out" + SUFFIX[which])
+    code, out, err, _ = run_in_process(capsys, OUTPUTS[which](str(target)))
+    assert code == 3 and "Read-only file system" in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a folder without write permission")
+def test_a_folder_without_write_permission_is_the_environment(capsys, tmp_path, no_work):
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o555)
+    try:
+        code, out, err, _ = run_in_process(capsys, OUTPUTS["report"](str(folder / "r.md")))
+    finally:
+        folder.chmod(0o755)
+    assert code == 3 and "Permission denied" in err, err
+
+
+@pytest.mark.parametrize("command", ["codegen", "proofs", "scenario"])
+def test_output_folders_are_checked_before_the_work(capsys, tmp_path, monkeypatch, command):
+    import flatnr.artifacts.codegen as codegen
+    import flatnr.artifacts.proofs as proofs
+    import flatnr.studies as studies
+    monkeypatch.setattr(codegen, "generate", _never)
+    monkeypatch.setattr(proofs, "write_proofs", _never)
+    monkeypatch.setattr(studies, "run_scenario", _never)
+    afile = tmp_path / "file"
+    afile.write_text("x")
+    base = {"codegen": ["codegen", str(DOUBLE_INTEGRATOR), "--target", "c", "--out"],
+            "proofs": ["proofs", "--models", str(REPO / "models"), "--out"],
+            "scenario": ["scenario", "run", "all", "--out"]}[command]
+    code, out, err, _ = run_in_process(capsys, base + [str(afile)])
+    assert code == 2 and f"{afile}: exists and is not a folder" in err, err
+    code, out, err, _ = run_in_process(capsys, base + ["/proc/self/flatnr"])
+    assert code == 3 and "cannot write in the folder /proc/self" in err, err
+
+
+def test_a_fifo_csv_reference_is_refused_without_blocking(capsys, tmp_path):
+    fifo = tmp_path / "ref.csv"
+    os.mkfifo(fifo)
+    code, out, err, elapsed = run_in_process(capsys, ["verify", str(DOUBLE_INTEGRATOR), "--reference", str(fifo)])
+    assert (code, out) == (2, "") and f"{fifo}: is a FIFO (named pipe), not a regular file" in err, err
+    assert elapsed < time_limit(TIME_LIMIT)
+    folder = tmp_path / "table.csv"
+    folder.mkdir()
+    code, out, err, _ = run_in_process(capsys, ["verify", str(DOUBLE_INTEGRATOR), "--reference", str(folder)])
+    assert code == 2 and f"{folder}: is a directory, not a reference table" in err, err
+    code, out, err, _ = run_in_process(capsys, ["verify", str(DOUBLE_INTEGRATOR), "--reference", "/proc/self/status"])
+    assert code == 2 and "/proc/self/status: line 1: missing column 't'" in err, err
+    code, out, err, _ = run_in_process(capsys, ["verify", str(DOUBLE_INTEGRATOR), "--reference", str(fifo) + "x"])
+    assert code == 2 and "unknown reference" in err and "Traceback" not in err
+
+
+def test_fifos_and_missing_folders_in_separate_processes(process_tmp):
+    tmp = process_tmp
+    for args, code, fragment in [(("check", str(tmp / "fifo.toml")), 2, "is a FIFO (named pipe)"),
+                                 (("report", str(DOUBLE_INTEGRATOR), "--out", str(tmp / "fifo.toml")), 2,
+                                  "is a FIFO (named pipe)"),
+                                 (("verify", str(DOUBLE_INTEGRATOR), "--reference", str(tmp / "fifo.csv")), 2,
+                                  "is a FIFO (named pipe)"),
+                                 (("verify", str(DOUBLE_INTEGRATOR), "--plot", str(tmp / "missing" / "v.png")), 3,
+                                  "does not exist; create it first")]:
+        proc, _ = run_process(tmp, *args)
+        assert proc.returncode == code, (args, proc.stderr[-2000:])
+        assert fragment in proc.stderr and "Traceback" not in proc.stderr + proc.stdout
+
+
+def test_report_out_a_folder_says_so(capsys, tmp_path):
+    code, out, err, _ = run_in_process(capsys, ["report", str(DOUBLE_INTEGRATOR), "--out", str(tmp_path)])
+    assert code == 2 and f"{tmp_path}: is a folder; give a file name for the output" in err, err
+
+
+# ------------------------------------------------------------------ exit codes 3 and 4
+
+def test_an_internal_error_is_one_line_and_exit_4(capsys, monkeypatch):
+    import flatnr.sim.verify as verify
+
+    def broken(*a, **k):
+        raise KeyError("a bug\nover two lines")
+    monkeypatch.setattr(verify, "verify", broken)
+    code, out, err, _ = run_in_process(capsys, ["verify", str(DOUBLE_INTEGRATOR)])
+    assert code == 4 and out == ""
+    assert err.count("\n") == 1 and err.startswith("flatnr: internal error in `flatnr verify` (KeyError: ")
+    assert err.rstrip().endswith("please report it with --debug output") and "Traceback" not in err
+    code, out, err, _ = run_in_process(capsys, ["--debug", "verify", str(DOUBLE_INTEGRATOR)])
+    assert code == 4 and "Traceback (most recent call last)" in err and "flatnr: internal error" in err
+
+
+def test_a_full_disk_and_a_missing_compiler_are_the_environment(capsys, tmp_path, monkeypatch):
+    import flatnr.core.files as files
+    import flatnr.sim.verify as verify
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "r.md"))
+    monkeypatch.setattr(files, "write_atomic", full)
+    code, out, err, _ = run_in_process(capsys, ["report", str(DOUBLE_INTEGRATOR), "--out", str(tmp_path / "r.md")])
+    assert code == 3 and f"{tmp_path / 'r.md'}: No space left on device" in err, err
+
+    def no_compiler(*a, **k):
+        raise RuntimeError(".../casadi/solvers/shell_compiler.cpp:245: Compilation failed. Tried \"gcc -O2\"")
+    monkeypatch.setattr(verify, "verify", no_compiler)
+    code, out, err, _ = run_in_process(capsys, ["verify", str(DOUBLE_INTEGRATOR)])
+    assert code == 3 and "the system C compiler is missing or failed" in err and "Traceback" not in err
+
+
+def test_out_of_memory_is_a_message(capsys, monkeypatch):
+    import flatnr.sim.verify as verify
+
+    def huge(*a, **k):
+        raise MemoryError()
+    monkeypatch.setattr(verify, "verify", huge)
+    code, out, err, _ = run_in_process(capsys, ["verify", str(DOUBLE_INTEGRATOR)])
+    assert code == 2 and "out of memory" in err and "Traceback" not in err
+
+
+def test_the_exit_codes_are_documented():
+    import flatnr.cli as cli
+    parser = cli.build_parser()
+    for text in (cli.__doc__, parser.format_help()):
+        for code in ("0", "1", "2", "3", "4", "130"):
+            assert re.search(rf"^\s*{code}\s+\S", text, re.M), (code, text)
+    assert "internal error" in parser.format_help() and "--debug" in parser.format_help()
+
+
+# ------------------------------------------------------------------ time limits and caps on the command line
+
+def _options(parser) -> dict[str, set[str]]:
+    import argparse
+    out = {}
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                out[name] = {o for a in sub._actions for o in a.option_strings}
+                for key, value in _options(sub).items():
+                    out[f"{name} {key}"] = value
+    return out
+
+
+def test_every_command_that_derives_or_simulates_has_a_timeout():
+    from flatnr.cli import build_parser
+    options = _options(build_parser())
+    for command in ("check", "report", "sweep", "verify", "robustness", "codegen", "proofs", "scenario run"):
+        assert "--timeout" in options[command], command
+
+
+def test_every_option_a_message_names_exists():
+    """Messages advised `raise --timeout` on commands without one: every --option in flatnr's text is real."""
+    from flatnr.cli import build_parser
+    parser = build_parser()
+    known = {o for opts in _options(parser).values() for o in opts} | {o for a in parser._actions
+                                                                       for o in a.option_strings}
+    unknown = {}
+    for path in (REPO / "flatnr").rglob("*.py"):
+        for option in re.findall(r"(?<![\w-])--([a-z][a-z0-9-]+)", path.read_text(encoding="utf-8")):
+            if f"--{option}" not in known:
+                unknown.setdefault(f"--{option}", []).append(str(path.relative_to(REPO)))
+    # not options of flatnr: compiler and tool flags inside generated code and docstrings
+    allowed = {"--std", "--strict"}
+    assert not {k: v for k, v in unknown.items() if k not in allowed}, unknown
+
+
+def test_the_timeout_covers_the_simulation(capsys):
+    code, out, err, elapsed = run_in_process(capsys, ["verify", str(DOUBLE_INTEGRATOR), "--duration", "400",
+                                                      "--dt", "0.001", "--timeout", "0.5"])
+    assert code == 1 and out == "", err
+    assert "flatnr verify: not finished within 0.5 s (raise --timeout to allow more time)" in err
+    assert elapsed < time_limit(TIME_LIMIT)
+
+
+@pytest.mark.parametrize("args, code, fragment", [
+    (["sweep", "{di}", "--alpha", "1:10:1000", "--horizon", "0.1:1:1000"], 2,
+     "1000 x 1000 = 1000000 cells; a sweep has at most 10000 (the cap on grid cells)"),
+    (["sweep", "{di}", "--alpha", "1:10:100", "--horizon", "0.1:1:100", "--ic-samples", "11"], 2,
+     "runs; a sweep has at most 100000 (the cap on runs)"),
+    (["sweep", "{di}", "--alpha", "1:10:2", "--horizon", "0.1:1:2", "--ic-samples", "5000"], 2,
+     "--ic-samples 5000: at most 1000 initial conditions per cell"),
+    (["sweep", "{di}", "--alpha", "1:10:100", "--horizon", "0.1:1:100", "--duration", "600"], 2,
+     "(the cap on simulated steps)"),
+    (["sweep", "{di}", "--alpha", "1:10:2", "--horizon", "0.1:1:2", "--workers", "100000"], 2,
+     "--workers must be from 1 to 256"),
+    (["sweep", "{di}", "--alpha", "1:10:" + "9" * 5000, "--horizon", "0.1:1:2"], 2, "expected LO:HI:N"),
+    (["verify", "{di}", "--duration", "1e15"], 2, "controller steps; at most 1000000 are simulated"),
+    (["verify", "{di}", "--dt", "1e-300"], 2, "controller steps; at most 1000000 are simulated"),
+    (["verify", "{di}", "--dt", "4e-320"], 2, "controller steps; at most 1000000 are simulated"),
+    (["robustness", "{di}", "--duration", "1e12"], 2, "shorten --duration or raise controller.dt in the model file"),
+    (["report", "{di}", "--dt", "1e-7"], 2, "(the cap on the response run)"),
+    (["report", "{di}", "--horizon", "1e300"], 2, "(the cap on the response run)"),
+    (["check", "{di}", "--points", "1000000000"], 2, "--points must be from 1 to 100000"),
+    (["check", "{di}", "--points", "0"], 2, "--points must be from 1 to 100000"),
+    (["verify", "{di}", "--alpha", ",".join(["1"] * 100)], 2, "give at most 64"),
+    (["verify", "{di}", "--timeout", "nan"], 2, "must be a positive finite number"),
+])
+def test_caps_on_command_line_values(capsys, args, code, fragment):
+    argv = [a.format(di=DOUBLE_INTEGRATOR) for a in args]
+    got, out, err, elapsed = run_in_process(capsys, argv)
+    assert got == code, err
+    assert fragment in err and "Traceback" not in err
+    assert elapsed < time_limit(TIME_LIMIT)

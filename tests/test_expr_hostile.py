@@ -251,3 +251,54 @@ def test_source_calls_no_eval():
     calls = [(tokens[i - 2].string if i >= 2 else "", t.string) for i, t in enumerate(tokens[:-1])
              if t.string in banned and tokens[i + 1].string == "("]
     assert all(call == ("re", "compile") for call in calls), calls  # re.compile of our own patterns only
+
+
+# ------------------------------------------------------------------ numbers folded by sympy, parameter values
+
+@pytest.mark.parametrize("text, fragment", [
+    ("x*1e300*1e300", "a coefficient is too large for a double"),        # sympy folds it into 10**600*x
+    ("1e-300*1e-300*x", "a coefficient is beyond the range of a double"),  # 1e-600*x: CasADi's 1/1e600 overflows
+    ("x/1e300/1e300", "a coefficient is beyond the range of a double"),
+    ("x/1e-300/1e-300", "a coefficient is too large for a double"),
+    ("x*1e100*1e100*1e100*1e100", "a coefficient is too large for a double"),
+    ("x + 1e-300*1e-300", "a constant is beyond the range of a double"),
+    ("x*1.00000000000000000000000000001e-300", "a constant is beyond the range of a double"),
+])
+def test_numbers_folded_beyond_the_double_range(text, fragment):
+    """These parsed and then crashed CasADi's translation ("overflows a double") in every command."""
+    with pytest.raises(ExpressionError, match=fragment.replace("(", r"\(").replace(")", r"\)")):
+        P(text)
+
+
+@pytest.mark.parametrize("text", ["x*1e300", "1e-300*x", "x/1e300", "1e150*1e150*x", "x*1e-150*1e-150", "2*x*3"])
+def test_numbers_within_the_double_range_still_parse(text):
+    assert P(text).free_symbols == {x}
+
+
+def test_value_problem_finds_what_the_parameter_values_break():
+    from flatnr.core.expr import value_problem
+    k = sympy.Symbol("k", real=True)
+    syms = {**SYMS, "k": k}
+    cases = [("x/k", 0, "is infinite or undefined with the parameter values (k = 0)"),
+             ("x/(k - 1)", 1, "infinite or undefined"),
+             ("x*sqrt(k)", -1, "is complex with the parameter values (k = -1)"),
+             ("x + log(k)", -2, "is complex"),
+             ("x + log(k)", 0, "infinite or undefined"),
+             ("x + asin(k)", 2, "a constant part of the expression is complex"),
+             ("x*k**64", 10 ** 15, "a coefficient is too large for a double"),
+             ("x + y**k", 10 ** 6, "exponent 1e+06 is too large"),
+             ("x/k < 1", 0, "infinite or undefined")]
+    for text, value, fragment in cases:
+        expr = (parse_condition if "<" in text else parse_expression)(text, syms)
+        problem = value_problem(expr, {k: sympy.Integer(value)})
+        assert problem is not None and fragment in problem, (text, problem)
+    assert value_problem(parse_expression("x/k + sqrt(k)", syms), {k: sympy.Integer(4)}) is None
+    assert value_problem(parse_expression("x/y", syms), {k: sympy.Integer(0)}) is None     # k not used
+
+
+def test_nonsmooth_functions_are_named():
+    from flatnr.core.expr import nonsmooth_function
+    assert [nonsmooth_function(P(t)) for t in ("abs(x)", "sign(x) + y", "min(x, y)", "max(x, 1)",
+                                                "if_else(x < 0, -x, x)", "sin(x)*y")] == \
+        ["abs", "sign", "min", "max", "if_else", None]
+    assert nonsmooth_function(parse_expression("sqrt(x**2)", REAL_SYMS)) == "abs"

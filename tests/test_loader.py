@@ -483,3 +483,89 @@ def test_icbf_values(tmp_path):
 def test_controller_not_a_table(tmp_path):
     text = 'controller = "dnrc"\n' + BASE.split("[controller]")[0]
     check(tmp_path, text, "controller", "must be a table, got a string")
+
+
+# ------------------------------------------------------------------ hostile values (round two)
+
+HEX = "0x" + "f" * 5000
+
+
+@pytest.mark.parametrize("old, new, key, fragment", [
+    ("k = { value = 0.5, description = \"gain [-]\" }", f"k = {HEX}", "parameters.k", "a number with 6021 digits"),
+    ("k = { value = 0.5, description = \"gain [-]\" }", "k = 0o" + "7" * 5000, "parameters.k", "digits is too large"),
+    ("min = -1.0, max = 1.0", f"min = -1.0, max = {HEX}", "inputs.a.max", "a number with 6021 digits"),
+    ("dt = 0.01", f"dt = 0.01\npredictor = {{ steps = {HEX} }}", "controller.predictor.steps",
+     "got an integer of 6021 digits"),
+    ("dt = 0.01", f"dt = 0.01\npredictor = {{ method = {HEX} }}", "controller.predictor.method",
+     "unknown method an integer of 6021 digits"),
+    ('law = "dnrc"', f"law = {HEX}", "controller.law", "must be a string naming a law, got an integer"),
+    ("dt = 0.01", "dt = 5e-324", "controller.dt", "5e-324 is a subnormal number"),
+    ("min = -1.0, max = 1.0", "min = 0.0, max = 5e-324", "inputs.a.max", "is a subnormal number"),
+    ("dt = 0.01", "dt = 1e-9", "controller.dt", "1e-09 is below the smallest allowed value 1e-06"),
+    ("horizon = 0.2", "horizon = 1e-7", "controller.horizon", "below the smallest allowed value 1e-06"),
+])
+def test_hostile_values_are_messages(tmp_path, old, new, key, fragment):
+    """Python's 4300-digit limit on str(int) made huge hex/oct/bin integers a ValueError traceback."""
+    check(tmp_path, sub(old, new), key, fragment, count=None)
+
+
+@pytest.mark.parametrize("value, expr, fragment", [
+    ("0.0", "a/k", "is infinite or undefined with the parameter values (k = 0)"),
+    ("-1.0", "a*sqrt(k)", "is complex with the parameter values (k = -1)"),
+    ("-1.0", "a*log(k)", "is complex"),
+    ("0.0", "a + log(k)", "infinite or undefined"),
+    ("1000000000000000.0", "a*k**64", "a coefficient is too large for a double"),
+])
+def test_parameter_values_under_division_sqrt_and_log(tmp_path, value, expr, fragment):
+    """These passed the loader and crashed CasADi's translation later ("cannot translate ... zoo")."""
+    text = sub('k = { value = 0.5, description = "gain [-]" }', f"k = {value}", sub('v = "k*a"', f'v = "{expr}"'))
+    problem = check(tmp_path, text, "dynamics.v", fragment)
+    assert problem.key == "dynamics.v (line 17)"
+
+
+@pytest.mark.parametrize("expr, name", [("abs(x)", "abs"), ("x + sign(v)", "sign"), ("min(x, v)", "min"),
+                                        ("max(x, 1)", "max"), ("if_else(x < 0, -x, x)", "if_else"),
+                                        ("sqrt(x**2)", "abs")])
+def test_flat_outputs_must_be_differentiable(tmp_path, expr, name):
+    """abs/sign/min/max in a flat output put sympy's DiracDelta into the derivatives (a traceback)."""
+    check(tmp_path, sub('y1 = "x"', f'y1 = "{expr}"'), "flat_outputs.y1", f"uses {name}, which is not differentiable")
+
+
+def test_tracked_outputs_and_dynamics_may_use_abs(tmp_path):
+    text = sub('v = "k*a"', 'v = "k*a - 0.1*v*abs(v)"', sub("[controller]", '[outputs]\nh1 = "abs(x)"\nh2 = "v"\n'
+                                                                          "[controller]"))
+    assert load_model(write(tmp_path, text)).outputs[0].name == "h1"
+
+
+@pytest.mark.parametrize("section, count, fragment", [
+    ("inputs", 65, "65 inputs declared; flatnr handles at most 64"),
+    ("parameters", 257, "257 parameters declared; flatnr handles at most 256"),
+    ("region", 257, "257 inequalities; flatnr handles at most 256"),
+])
+def test_size_caps(tmp_path, section, count, fragment):
+    if section == "inputs":
+        text = sub('b = { description = "bias [m/s]", min = -2.0, max = 2.0 }',
+                   "\n".join(f"b{i} = {{ min = -1.0, max = 1.0 }}" for i in range(count - 1)))
+    elif section == "parameters":
+        text = sub('k = { value = 0.5, description = "gain [-]" }', "\n".join(f"k{i} = 1.0" for i in range(count)))
+    else:
+        text = sub("[controller]", "[assumptions]\nregion = [" + ", ".join(f'"x < {i}"' for i in range(count))
+                   + "]\n\n[controller]")
+    started = time.perf_counter()
+    problems = problems_of(tmp_path, text)
+    assert time.perf_counter() - started < time_limit(1.0)
+    assert len(problems) == 1 and fragment in problems[0].message
+
+
+def test_predictor_cap_and_problem_at(tmp_path):
+    from flatnr.core.loader import MAX_PREDICTOR_WORK, predictor_problem, problem_at
+    model = load_model(write(tmp_path, sub("dt = 0.01", "dt = 0.01\npredictor = { steps = 10000 }")))
+    assert predictor_problem(model, "dnrc") is None
+    problem = predictor_problem(model, "predictor")
+    assert problem is not None and len(problem.problems) == 1
+    text = str(problem)
+    assert f"{tmp_path / 'model.toml'}: controller.predictor.steps (line 28): 10000 steps x 2 states" in text
+    assert f"at most {MAX_PREDICTOR_WORK} (steps x states" in text
+    ok = load_model(write(tmp_path, BASE))
+    assert predictor_problem(ok, "predictor") is None
+    assert str(problem_at(ok, "dynamics.x", "m")) == f"{tmp_path / 'model.toml'}: dynamics.x (line 16): m"

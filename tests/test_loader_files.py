@@ -165,12 +165,20 @@ def test_non_utf8(tmp_path):
     assert "not UTF-8 text" in str(info.value) and "save the file as UTF-8" in str(info.value)
 
 
-def test_utf8_bom_is_reported_not_crashed(tmp_path):
+def test_a_utf8_bom_is_accepted_and_lines_stay_right(tmp_path):
+    """A BOM (Windows editors write one) was "Invalid statement (line 1, column 1)"."""
     path = tmp_path / "bom.toml"
     path.write_bytes(b"\xef\xbb\xbf" + BASE.encode())
-    with pytest.raises(ModelError) as info:
-        load_model(path)
-    assert str(info.value).startswith(f"{path}: ")
+    assert load_model(path).name == "base"
+    broken = BASE.replace('"v + b"', '"v.real"')
+    path.write_bytes(b"\xef\xbb\xbf" + broken.encode())
+    plain = write(tmp_path, broken)
+    messages = []
+    for source in (path, plain):
+        with pytest.raises(ModelError) as info:
+            load_model(source)
+        messages.append(str(info.value).replace(str(source), "F"))
+    assert messages[0] == messages[1] and "dynamics.x (line 16)" in messages[0]
 
 
 def test_file_over_one_megabyte(tmp_path):
@@ -264,13 +272,40 @@ def test_many_mistakes_are_reported_quickly(tmp_path):
     assert time.perf_counter() - started < time_limit(1.0)
 
 
-def test_large_valid_model_loads_quickly(tmp_path):
-    n = 2000
-    text = ('name = "m"\n[states]\n' + "".join(f'x{i} = "s"\n' for i in range(n)) + '[inputs]\nu = "u"\n'
+def _states_model(n: int) -> str:
+    return ('name = "m"\n[states]\n' + "".join(f'x{i} = "s"\n' for i in range(n)) + '[inputs]\nu = "u"\n'
             "[dynamics]\n" + "".join(f'x{i} = "u"\n' for i in range(n)))
+
+
+def test_largest_valid_model_loads_quickly(tmp_path):
+    from flatnr.core.loader import MAX_STATES
     started = time.perf_counter()
-    assert load_model(write(tmp_path, text)).n == n
+    assert load_model(write(tmp_path, _states_model(MAX_STATES))).n == MAX_STATES
     assert time.perf_counter() - started < time_limit(2.0)
+
+
+def test_the_caps_on_sizes_are_checked_before_parsing(tmp_path):
+    """2000 states were parsed one by one (and 65 crashed numpy's 64-operand limit later)."""
+    started = time.perf_counter()
+    with pytest.raises(ModelError) as info:
+        load_model(write(tmp_path, _states_model(2000)))
+    assert time.perf_counter() - started < time_limit(1.0)
+    assert "states (line 2): 2000 states declared; flatnr handles at most 64" in str(info.value)
+    assert "undeclared" not in str(info.value)            # nothing was parsed
+
+
+def test_only_regular_files_are_read(tmp_path):
+    import os
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    started = time.perf_counter()
+    with pytest.raises(ModelError, match=r"is a FIFO \(named pipe\), not a regular file"):
+        load_model(fifo)
+    assert time.perf_counter() - started < time_limit(1.0)
+    with pytest.raises(ModelError, match="is a character device, not a regular file"):
+        load_model("/dev/null")
+    with pytest.raises(ModelError, match="a part of the path is not a folder"):
+        load_model(write(tmp_path, BASE) / "x.toml")
 
 
 # ------------------------------------------------------------------ the Python builder and dictionaries

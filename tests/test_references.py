@@ -237,3 +237,128 @@ def test_a_table_has_no_path(tmp_path):
     f.write_text("t,a\n0,0\n1,1\n2,0\n")
     with pytest.raises(FlatnrError, match="analytic reference"):
         from_csv(str(f), ["a"]).as_path()
+
+
+# ----------------------------------------------------------------------------
+# hostile tables (tests/bad_csv, written by tests/make_bad_models.py) and the caps
+# ----------------------------------------------------------------------------
+from pathlib import Path  # noqa: E402
+import tomllib  # noqa: E402
+
+BAD_CSV = Path(__file__).resolve().parent / "bad_csv"
+CSV_EXPECTED = tomllib.loads((BAD_CSV / "EXPECTED.toml").read_text(encoding="utf-8"))
+
+
+def test_bad_csv_lists_exactly_its_files():
+    assert sorted(CSV_EXPECTED) == sorted(p.name for p in BAD_CSV.iterdir() if p.suffix == ".csv")
+    assert len(CSV_EXPECTED) >= 25
+
+
+@pytest.mark.parametrize("name", sorted(CSV_EXPECTED))
+def test_every_hostile_table_is_a_message(name):
+    import time
+    path = BAD_CSV / name
+    started = time.perf_counter()
+    with pytest.raises(FlatnrError) as info:
+        from_csv(path, TWO)
+    assert time.perf_counter() - started < 5.0
+    message = str(info.value)
+    assert message.startswith(f"{path}: ") and CSV_EXPECTED[name] in message, message
+    assert len(message) < 4000                                  # long cells are shortened, problems capped
+
+
+@pytest.mark.parametrize("name", ["too_many_columns.csv", "huge_time.csv", "field_over_limit.csv", "utf16.csv",
+                                  "every_cell_wrong.csv"])
+def test_hostile_tables_through_the_cli(capsys, name):
+    from flatnr.cli import main
+    code = main(["verify", "models/unicycle.toml", "--reference", str(BAD_CSV / name)])
+    err = capsys.readouterr().err
+    assert code == 2 and CSV_EXPECTED[name] in err and "Traceback" not in err
+
+
+def test_a_hundred_thousand_columns_are_refused_fast(tmp_path):
+    """The duplicate check counted every column against every other (quadratic): minutes for 100k columns."""
+    import time
+    header = ",".join(["t", "px", "py"] + [f"c{i % 50000}" for i in range(100_000)])
+    path = tmp_path / "wide.csv"
+    path.write_text(header + "\n" + ",".join(["0"] * 100_003) + "\n")
+    started = time.perf_counter()
+    with pytest.raises(ModelError, match="100003 columns; a reference table has at most 1024"):
+        from_csv(path, TWO)
+    assert time.perf_counter() - started < 2.0
+    from flatnr.reference import table
+    header = ",".join(["t", "px", "py"] + [f"c{i % 500}" for i in range(1000)])   # within the cap, duplicated
+    path.write_text(header + "\n" + ",".join(["0"] * 1003) + "\n" + ",".join(["1"] * 1003) + "\n")
+    with pytest.raises(ModelError) as info:
+        from_csv(path, TWO)
+    assert len(info.value.problems) == 500 and table.MAX_CSV_COLUMNS == 1024
+
+
+def test_row_and_size_caps(tmp_path, monkeypatch):
+    from flatnr.reference import table
+    path = tmp_path / "long.csv"
+    path.write_text("t,px,py\n" + "".join(f"{i},0,0\n" for i in range(30)))
+    monkeypatch.setattr(table, "MAX_CSV_ROWS", 20)
+    with pytest.raises(ModelError, match="more than 20 data rows"):
+        from_csv(path, TWO)
+    monkeypatch.setattr(table, "MAX_CSV_BYTES", 100)
+    with pytest.raises(ModelError, match="reference tables are limited to 100 bytes"):
+        from_csv(path, TWO)
+
+
+def test_only_regular_files_are_read_as_tables(tmp_path):
+    import os
+    import time
+    fifo = tmp_path / "ref.csv"
+    os.mkfifo(fifo)
+    started = time.perf_counter()
+    with pytest.raises(ModelError, match=r"is a FIFO \(named pipe\), not a regular file"):
+        from_csv(fifo, TWO)
+    assert time.perf_counter() - started < 2.0
+    with pytest.raises(ModelError, match="is a directory, not a reference table"):
+        from_csv(tmp_path, TWO)
+    with pytest.raises(FlatnrError, match="reference file not found"):
+        from_csv(tmp_path / "none.csv", TWO)
+
+
+def test_a_byte_order_mark_and_crlf_are_fine(tmp_path):
+    path = tmp_path / "bom.csv"
+    path.write_bytes(b"\xef\xbb\xbf" + b"t,px,py\r\n0,0,0\r\n1,1,2\r\n2,2,4\r\n")
+    tab = from_csv(path, TWO)
+    assert tab.times == (0.0, 1.0, 2.0) and tab.values[-1] == (2.0, 4.0)
+
+
+# ----------------------------------------------------------------------------
+# a reference sized from the operating region
+# ----------------------------------------------------------------------------
+def test_references_are_sized_to_stay_inside_declared_bounds():
+    """The spacecraft's roll/pitch circle had radius 3.18 rad (1 rad/s from rest) with |pitch| < 1.2."""
+    from flatnr.reference.references import KINDS, REGION_FILL, fitted_reference, output_bounds
+    from flatnr.sim.verify import _start
+    m = flatnr.build_model(
+        name="attitude", states={"phi": "", "theta": "", "p": "", "q": ""},
+        inputs={"u1": {"min": -1.0, "max": 1.0}, "u2": {"min": -1.0, "max": 1.0}},
+        dynamics={"phi": "p", "theta": "q", "p": "u1", "q": "u2"}, flat_outputs={"roll": "phi", "pitch": "theta"},
+        assumptions={"region": ["abs(theta) < 1.2", "abs(phi) < 0.8"]})
+    law = law_from_model(m, "predictor")
+    x0, u0 = _start(m)
+    assert output_bounds(m, ("roll", "pitch")) == [(-0.8, 0.8), (-1.2, 1.2)]
+    t = np.linspace(0.0, 20.2, 2001)
+    for kind in KINDS:
+        plain = make_reference(kind, m, law, x0, u0)
+        ref, scale = fitted_reference(kind, m, law, x0, u0, 20.0, 0.2)
+        v = ref.value(t)
+        assert scale < 1.0, kind
+        assert np.all(np.abs(v[:, 0]) <= REGION_FILL * 0.8 + 1e-9) and np.all(np.abs(v[:, 1]) <= REGION_FILL * 1.2 + 1e-9)
+        assert np.max(np.abs(plain.value(t))) > 1.2 or kind == "step"   # the unsized one leaves the region
+        assert np.isclose(np.max(np.abs(v - x0[:2])), scale * np.max(np.abs(plain.value(t) - x0[:2])), rtol=1e-6)
+
+
+def test_references_of_unbounded_outputs_are_not_sized(unicycle):
+    from flatnr.reference.references import KINDS, fitted_reference
+    m, law = unicycle
+    for kind in KINDS:
+        ref, scale = fitted_reference(kind, m, law, [0, 0, 0], [1.5, 0], 20.0, 0.2)
+        assert scale == 1.0
+        t = np.linspace(0, 20, 101)
+        np.testing.assert_array_equal(ref.value(t), make_reference(kind, m, law, [0, 0, 0], [1.5, 0]).value(t))

@@ -32,3 +32,10 @@ def test_cli(capsys):
     assert data["model"] == "double_integrator" and len(data["rows"]) == 6
     assert main(["robustness", "models/cart_pole.toml", "--duration", "5"]) == 1
     assert main(["robustness", "models/unicycle.toml", "--reference", "spiral"]) == 2
+
+
+def test_exit_code_is_verifys_on_the_nominal_loop():
+    from flatnr.sim.robustness import RobustnessRow, RobustnessTable
+    rows = lambda v: (RobustnessRow("nominal", 0.1, 0.1, v),)          # noqa: E731
+    assert [RobustnessTable("m", "dnrc", "circle", 1.0, rows(v)).exit_code
+            for v in ("converged", "bounded", "exceeds_bounds", "left_region", "diverged")] == [0, 0, 1, 1, 1]

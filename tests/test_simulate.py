@@ -63,3 +63,33 @@ def test_bad_arguments(unicycle_law):
     m = flatnr.load_model("models/double_integrator.toml")
     with pytest.raises(ValueError, match="reference_rate"):
         simulate(predictor_law(m, feedforward=True), [0, 0], [0], lambda t: 0 * t[:, None], 1.0)
+
+
+@pytest.mark.parametrize("kind", ["predictor", "predictor_ff"])
+def test_icbf_on_a_one_input_plant_keeps_the_loop_state_size(kind):
+    """predictor + I-CBF on the double integrator: "cl_step shape mismatch 5 vs 4" (z_next had nz + m rows)."""
+    from flatnr.control.laws import with_icbf
+    from flatnr.sim.simulate import consistent_law
+    m = flatnr.load_model("models/double_integrator.toml")
+    law = with_icbf(predictor_law(m, feedforward=kind == "predictor_ff"), gamma=1.0)
+    fixed = consistent_law(law)
+    assert fixed.step.size1_out(0) == law.nz and (fixed.raw is None or fixed.raw.size1_out(0) == law.nz)
+    assert consistent_law(fixed) is fixed
+    ref = lambda t: np.sin(0.3 * t)[:, None]                      # noqa: E731
+    rate = lambda t: 0.3 * np.cos(0.3 * t)[:, None]                # noqa: E731
+    sim = simulate(law, [0.0, 0.0], [0.0], ref, 5.0, rate)
+    assert sim.status.tolist() == [0] * 500 and np.all(np.abs(sim.u) <= 5.0 + 1e-12)
+    assert np.all(np.isfinite(sim.x)) and sim.z.shape == (501, law.nz)
+
+
+def test_run_size_caps_before_any_allocation(unicycle_law):
+    from flatnr.core.errors import LimitError
+    from flatnr.sim.simulate import MAX_MEMORY, MAX_STEPS, check_run_size, run_memory
+    for duration, dt in ((1e9, 0.01), (10.0, 1e-300), (1.0, 5e-324), (float("inf"), 0.01)):
+        with pytest.raises(LimitError, match=f"at most {MAX_STEPS}"):
+            check_run_size(duration, dt, 3, 2)
+    with pytest.raises(LimitError, match="the memory cap"):
+        check_run_size(10.0, 1e-5, 64, 64)                        # 1e6 steps of a 64-state, 64-input loop
+    assert run_memory(MAX_STEPS, 3, 2) < MAX_MEMORY
+    with pytest.raises(LimitError, match="controller steps"):
+        simulate(unicycle_law, X0, U0, _circle, 1e12)            # was a MemoryError (or a very long wait)

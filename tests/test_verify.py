@@ -200,3 +200,106 @@ def test_shape_refusals(unicycle, tmp_path, capsys):
     assert main(["verify", "models/unicycle.toml", "--shape"]) == 2          # the model's law is dnrc
     err = capsys.readouterr().err
     assert "choose --law predictor" in err and "Traceback" not in err
+
+
+# ----------------------------------------------------------------------------
+# the verdict accounts for the bounds and the region; caps before work
+# ----------------------------------------------------------------------------
+def test_leaving_the_region_is_its_own_verdict_never_converged():
+    t = np.arange(2001) * 0.01
+    sim = _sim(np.exp(-t))
+    outside = lambda X, U: ~((t > 3.0) & (t < 3.5))                 # noqa: E731 - half a second outside
+    mt = _metrics(sim, np.array([20.0]), 0.1, (-1.0,), (1.0,), ("u",), outside)
+    verdict, reason = _verdict(sim, mt)
+    assert verdict == "left_region" and "leaves the operating region at t = 3.01 s" in reason
+    from flatnr.sim.verify import EXIT_CODES
+    assert EXIT_CODES[verdict] == 1
+
+
+def test_inputs_beyond_their_bounds_are_their_own_verdict():
+    u = np.full((2000, 1), 0.5)
+    u[100:300] = 1.5                                                 # 10 % of the steps beyond max = 1
+    mt, verdict = _judge(np.exp(-np.arange(2001) * 0.01), u=u)
+    assert verdict == "exceeds_bounds" and mt["inputs"][0].beyond == 0.1
+
+
+def test_saturation_time_is_in_the_reason():
+    u = np.full((2000, 1), 0.5)
+    u[100:300] = 1.0                                                 # at the bound for 2 s, not beyond
+    sim = _sim(np.exp(-np.arange(2001) * 0.01), u=u)
+    mt = _metrics(sim, np.array([20.0]), 0.1, (-1.0,), (1.0,), ("u",), lambda X, U: np.ones(len(X), bool))
+    verdict, reason = _verdict(sim, mt)
+    assert verdict == "converged" and "u at a bound for 2 s" in reason
+    assert np.isclose(mt["inputs"][0].saturation_time, 2.0, atol=0.02)
+
+
+def test_an_error_growing_from_zero_is_not_inf_times():
+    err = np.zeros(2001)
+    err[1900:] = 1.0
+    mt, verdict = _judge(err)
+    sim = _sim(err)
+    reason = _verdict(sim, mt)[1]
+    assert verdict == "diverged" and "inf" not in reason and "after none (0)" in reason
+
+
+def _double_integrator(tmp_path, bounds):
+    text = open("models/double_integrator.toml").read().replace("min = -5.0, max = 5.0", bounds)
+    path = tmp_path / "di.toml"
+    path.write_text(text)
+    return flatnr.load_model(str(path))
+
+
+def test_bounds_that_cannot_be_met_are_not_converged(tmp_path):
+    """Bounds [0, 5e-324] gave CONVERGED with the RMSE of the +-5 model: the law does not clip."""
+    with pytest.raises(ModelError, match="is a subnormal number"):
+        _double_integrator(tmp_path, "min = 0.0, max = 5e-324")
+    v = verify(_double_integrator(tmp_path, "min = 0.0, max = 1e-6"), duration=5.0)
+    assert v.verdict == "exceeds_bounds" and v.exit_code == 1, v.format_text()
+    assert v.inputs[0].beyond > 0.5 and "beyond its bounds" in v.reason
+    wide = verify(flatnr.load_model("models/double_integrator.toml"), duration=5.0)
+    assert wide.verdict == "converged" and wide.inputs[0].beyond == 0
+
+
+def test_a_flat_law_free_loop_outside_the_region_is_not_converged():
+    """verify --law predictor on the (not flat) ball and beam said CONVERGED with 80 % of the samples outside."""
+    v = verify(flatnr.load_model("models/ball_beam.toml"), law="predictor")
+    assert v.verdict in ("left_region", "diverged") and v.exit_code == 1, v.format_text()
+    assert v.region_exit is not None and v.verdict != "converged"
+
+
+def test_the_default_reference_stays_inside_the_region():
+    """A plant at rest got a circle of radius 3.18 (1 unit/s) in outputs bounded by |theta| < 1.2."""
+    m = flatnr.build_model(
+        name="attitude", states={"phi": "", "theta": "", "p": "", "q": ""},
+        inputs={"u1": {"min": -5.0, "max": 5.0}, "u2": {"min": -5.0, "max": 5.0}},
+        dynamics={"phi": "p", "theta": "q", "p": "u1", "q": "u2"}, flat_outputs={"roll": "phi", "pitch": "theta"},
+        assumptions={"region": ["abs(theta) < 1.2"]}, controller={"law": "predictor"})
+    v = verify(m)
+    assert 0 < v.reference_scale < 0.2 and v.region_exit is None and v.verdict == "converged", v.format_text()
+    assert np.max(np.abs(v.simulation.ref[:, 1])) <= 0.6 * (1 + 1e-6)
+    assert "to stay inside the operating region" in v.format_text() and v.to_dict()["reference"]["scale"] < 0.2
+
+
+def test_a_table_that_starts_late_is_refused(tmp_path, unicycle):
+    """A table starting at t = 1000 held its first value for 1000 s and ended "DIVERGED ... inf times"."""
+    m, tr = unicycle
+    path = tmp_path / "late.csv"
+    path.write_text("t,px,py\n" + "".join(f"{1000 + i},{i},0\n" for i in range(10)))
+    with pytest.raises(FlatnrError, match="the table starts at t = 1000 s, but the run starts at t = 0"):
+        verify(m, "dnrc", str(path), transform=tr)
+
+
+def test_caps_are_checked_before_the_law_is_built(monkeypatch, unicycle):
+    import flatnr.sim.verify as sv
+    from flatnr.core.errors import LimitError
+    m, tr = unicycle
+    monkeypatch.setattr(sv, "_law", lambda *a, **k: pytest.fail("built the law before checking the caps"))
+    monkeypatch.setattr(sv, "_start", lambda *a, **k: pytest.fail("searched the start before the caps"))
+    for kw in ({"duration": 1e9}, {"dt": 1e-12}, {"duration": 1e6, "dt": 1e-300}):
+        with pytest.raises(LimitError, match="controller steps; at most 1000000 are simulated"):
+            verify(m, "dnrc", **kw)
+    text = open("models/double_integrator.toml").read().replace('law = "dnrc"', 'law = "predictor"\n'
+                                                                 'predictor = { steps = 5000 }')
+    steps = flatnr.build_model(**__import__("tomllib").loads(text))
+    with pytest.raises(ModelError, match="5000 steps x 2 states"):
+        verify(steps)

@@ -54,6 +54,10 @@ LYAPUNOV_LATEX = (r"V = \tfrac12 |r(t+T) - g|^2,\quad \dot V = -e^\top \mathrm{d
                   r"\le -2 \min_i \alpha_i\, V")
 #: time allowed for the exact Phi_alpha of a linearisation (a non-nilpotent A can make it slow)
 LINEARISED_SECONDS = 10.0
+#: caps, checked before the work they bound: states of a reported model (before the derivation), the order
+#: of a flat channel under the exact DNRC/SNRC analysis (proofs/orders.md covers r = 1..8; its cost grows
+#: steeply with r), and the controller steps of the response run ((duration + 2 T) / dt)
+MAX_REPORT_STATES, MAX_REPORT_ORDER, MAX_REPORT_STEPS = 16, 8, 100_000
 
 
 class ReportError(ModelError):
@@ -541,6 +545,7 @@ def report_data(model: Model, law: str | None = None, alpha=None, horizon: float
         raise ReportError([Problem(model.source, "controller.law / --law", problem)])
     horizon = float(cfg.horizon if horizon is None else horizon)
     dt = float(cfg.dt if dt is None else dt)
+    _check_caps(model, law, horizon, dt)
     if transform is not None:
         t = transform
     else:
@@ -549,6 +554,12 @@ def report_data(model: Model, law: str | None = None, alpha=None, horizon: float
     n_out = len(t.channels) if flat and law in ("dnrc", "snrc") else len(model.outputs)
     alphas = _alphas(model, alpha, n_out)
     _check_law(model, law, t, flat)
+    if flat and law in ("dnrc", "snrc") and max(c.order for c in t.channels) > MAX_REPORT_ORDER:
+        high = max(t.channels, key=lambda c: c.order)
+        raise ReportError([Problem(model.source, "controller.law / --law",
+                                   f"the flat output {high.name} has order {high.order}; the exact {law} analysis "
+                                   f"covers orders up to {MAX_REPORT_ORDER} (the cap on channel orders): use "
+                                   "--law predictor")])
     if flat:
         chan_alphas = alphas if law in ("dnrc", "snrc") else list(cfg.alpha_per_output(len(t.channels)))
         channels = tuple(channel_report(c, analyse_channel(c.order), a, horizon, law, dt)
@@ -575,6 +586,30 @@ def report_data(model: Model, law: str | None = None, alpha=None, horizon: float
     return Report("flatnr", __version__, model.name, model.source.rsplit("/", 1)[-1], model.description.strip(),
                   flat, "" if flat else (t.reason if t is not None else "no flat outputs declared"), linear,
                   channels, loop, _local_data(ls), lyap, lw.description, verdict, plot_data)
+
+
+def _check_caps(model: Model, law: str, horizon: float, dt: float) -> None:
+    """The report's caps (:data:`MAX_REPORT_STATES`, :data:`MAX_REPORT_STEPS`, the predictor cap), before any work."""
+    from flatnr.core.loader import predictor_problem
+
+    if not (np.isfinite(horizon) and horizon > 0 and np.isfinite(dt) and dt > 0):
+        raise ReportError([Problem(model.source, "controller.horizon / controller.dt",
+                                   f"the horizon and dt must be positive and finite, not {horizon!r} and {dt!r}")])
+    if model.n > MAX_REPORT_STATES:
+        raise ReportError([Problem(model.source, "states",
+                                   f"{model.n} states; flatnr report analyses models of at most {MAX_REPORT_STATES} "
+                                   "states (the cap on states per report: the exact analysis grows steeply with the "
+                                   "order); flatnr verify and flatnr sweep take larger models")])
+    problem = predictor_problem(model, law)
+    if problem is not None:
+        raise ReportError(problem.problems)
+    duration = float(min(10.0, max(3.0, 20 * horizon)))
+    steps = (duration + 2 * horizon) / dt
+    if not steps <= MAX_REPORT_STEPS:
+        raise ReportError([Problem(model.source, "controller.dt / --dt",
+                                   f"the report's response run of {duration:g} s plus twice the horizon "
+                                   f"({2 * horizon:g} s) at dt = {dt:g} s is {steps:.4g} controller steps; at most "
+                                   f"{MAX_REPORT_STEPS} (the cap on the response run): raise --dt or shorten --horizon")])
 
 
 def _alphas(model: Model, alpha, n_out: int) -> list[float]:

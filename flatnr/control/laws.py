@@ -9,10 +9,17 @@ reference at ``t + T`` (followed by ``r'(t + T)`` for the feedforward law),
 ``p`` the model parameters, ``alpha`` one speedup per tracked output, ``T``
 the horizon.  ``u`` is the input to apply until the next step.  The last
 ``m`` entries of ``z`` are always the last applied input; when ``status`` is
-non-zero the step holds it (clipped to the input bounds) and ``z`` is left
-unchanged.  Status codes (:data:`STATUS`): 0 ok, 1 non-finite state or
-reference, 2 singular Jacobian dg/du, 3 singular flat transformation,
-4 non-finite result.
+non-zero the step holds it (clipped to the input bounds; a non-finite one is
+replaced by the safe input: mid-range of finite bounds, else 0 clipped to them)
+and ``z`` is left unchanged.  Status codes (:data:`STATUS`): 0 ok, 1 non-finite
+or out-of-range state or reference (``|x|``, ``|ref|`` above
+:data:`MAX_MAGNITUDE`), 2 singular Jacobian dg/du, 3 singular flat
+transformation, 4 non-finite or out-of-range result.  The law does not clip a
+successful input to the bounds: the analysis (exact conditions, local
+linearisation, sweeps) is of the unsaturated law and saturation is the
+actuator's (:mod:`flatnr.sim.loop`).  Codes 5 (saturated) and 6 (invalid
+run-time parameters) are the generated controllers' own: they clip and check
+what the law takes as given (:mod:`flatnr.artifacts.codegen`).
 
 The same functions feed the closed-loop analysis (:mod:`flatnr.stability`),
 the simulations and code generation.  Laws (DESIGN.md section 1):
@@ -47,11 +54,16 @@ from flatnr.flat.transform import FlatTransform
 from flatnr.core.jets import jet
 from flatnr.core.model import Model
 
-__all__ = ["STATUS", "Law", "memoryless_law", "predictor_law", "linearised_law", "flat_law",
+__all__ = ["MAX_MAGNITUDE", "STATUS", "Law", "memoryless_law", "predictor_law", "linearised_law", "flat_law",
            "with_icbf", "law_from_model", "predictor_function", "LAWS"]
 
-STATUS = {0: "ok", 1: "non-finite state or reference", 2: "singular Jacobian dg/du",
-          3: "singular flat transformation", 4: "non-finite result"}
+STATUS = {0: "ok", 1: "non-finite or out-of-range state or reference", 2: "singular Jacobian dg/du",
+          3: "singular flat transformation", 4: "non-finite or out-of-range result",
+          5: "saturated: input clipped to the bounds (state updated with the clipped input)",
+          6: "invalid run-time parameters (alpha, horizon, dt > 0, umin <= umax, finite)"}
+#: largest magnitude of a measured state, reference, controller state or input entry the laws accept
+#: (status 1 beyond it for x and ref, 4 for the results): one absurd value never enters z
+MAX_MAGNITUDE = 1e12
 #: the laws :func:`law_from_model` builds from the model alone; every law name (koopman too), the
 #: commands that take it and its builder: :mod:`flatnr.core.lawnames`, :mod:`flatnr.control.registry`
 LAWS = ("dnrc", "snrc", "predictor", "predictor_ff", "linearised")
@@ -143,18 +155,39 @@ def finite_flag(v: ca.SX) -> ca.SX:
     return ok
 
 
+def bounded_flag(v: ca.SX) -> ca.SX:
+    """1 when every entry is at most :data:`MAX_MAGNITUDE` in magnitude (NaN and inf are not)."""
+    ok = ca.SX(1)
+    for i in range(v.numel()):
+        ok = ca.logic_and(ok, ca.fabs(v[i]) <= MAX_MAGNITUDE)
+    return ok
+
+
 def _clip(u: ca.SX, umin: ca.SX, umax: ca.SX) -> ca.SX:
     return ca.fmin(ca.fmax(u, umin), umax)
 
 
+def _held(u_last: ca.SX, umin: ca.SX, umax: ca.SX) -> ca.SX:
+    """``u_last`` clipped; an entry that is not finite (or absurd) is replaced by the safe input:
+    mid-range of finite bounds, else 0 clipped to them (``fmax(NaN, -inf)`` would give ``-inf``)."""
+    out = []
+    for i in range(u_last.numel()):
+        lo, hi = umin[i], umax[i]
+        both = ca.logic_and(ca.fabs(lo) < ca.inf, ca.fabs(hi) < ca.inf)
+        safe = ca.if_else(both, 0.5 * lo + 0.5 * hi, _clip(ca.SX(0), lo, hi))
+        out.append(_clip(ca.if_else(ca.fabs(u_last[i]) <= MAX_MAGNITUDE, u_last[i], safe), lo, hi))
+    return ca.vertcat(*out) if out else ca.SX(0, 1)
+
+
 def guarded(z, z_new, u_new, u_last, checks, umin, umax):
-    """Status from ``checks`` (code, ok-flag) in order; on failure hold ``u_last`` clipped."""
-    finite_out = ca.logic_and(finite_flag(z_new), finite_flag(u_new))
+    """Status from ``checks`` (code, ok-flag) in order, then 4 for a non-finite or out-of-range
+    result; on failure hold ``u_last`` clipped (never a non-finite value)."""
+    finite_out = ca.logic_and(bounded_flag(z_new), bounded_flag(u_new))
     status = ca.SX(0)
     for code, ok in reversed(list(checks) + [(4, finite_out)]):
         status = ca.if_else(ok, status, code)
     good = status == 0
-    held = _clip(u_last, umin, umax)
+    held = _held(u_last, umin, umax)
     return ca.if_else(good, z_new, ca.vertcat(z[:-u_last.numel()], held) if z.numel() > u_last.numel()
                       else held), ca.if_else(good, u_new, held), status
 
@@ -171,8 +204,13 @@ def step_function(name: str, args: list, outs: list) -> ca.Function:
 
 
 def _functions(name: str, args: list, z, z_new, u_new, u_last, checks, lo, hi) -> tuple[ca.Function, ca.Function]:
-    """The guarded step and its raw form (``z_new``, ``u_new`` and the status, no selection)."""
-    z_out, u_out, st = guarded(z, z_new, u_new, u_last, checks, lo, hi)
+    """The guarded step and its raw form (``z_new``, ``u_new`` and the status, no selection).
+
+    Before the law's own ``checks``: status 1 when the measured state ``args[1]`` or the reference
+    ``args[2]`` exceeds :data:`MAX_MAGNITUDE` (one absurd measurement never reaches ``z``).
+    """
+    in_range = ca.logic_and(bounded_flag(args[1]), bounded_flag(args[2]))
+    z_out, u_out, st = guarded(z, z_new, u_new, u_last, [(1, in_range), *checks], lo, hi)
     return (step_function(name, args, [z_out, u_out, st]),
             step_function(name + "_raw", args, [z_new, u_new, st]))
 

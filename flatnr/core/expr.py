@@ -30,7 +30,8 @@ from sympy.logic.boolalg import Boolean
 from flatnr.core.errors import ExpressionError
 from flatnr.core.expr_tokens import Token, tokenize
 
-__all__ = ["RESERVED_NAMES", "FUNCTIONS", "parse_expression", "parse_condition"]
+__all__ = ["RESERVED_NAMES", "FUNCTIONS", "NONSMOOTH_FUNCTIONS", "parse_expression", "parse_condition",
+           "nonsmooth_function", "value_problem"]
 
 MAX_LENGTH = 5000            # characters of expression text
 MAX_DEPTH = 64               # nested parentheses, calls, unary operators, `not` and power exponents
@@ -42,6 +43,7 @@ MAX_POWER_LOG10 = 300        # estimated |log10| of a power of two rationals
 MAX_RATIONAL_BITS = 3000     # bits of the denominator of any rational constant
 MAX_TREE_NODES = 20000       # nodes of the result counted as a tree (sympy may blow a DAG up)
 MAX_BUILD_SECONDS = 1.0      # CPU seconds of one parse incl. the predicted next sympy call (GC excluded)
+VALUE_CHECK_SECONDS = 2.0    # wall seconds of :func:`value_problem` (sympy re-evaluates with the values)
 _FLOAT_MAX = sys.float_info.max
 _FLOAT_MAX_INT = int(_FLOAT_MAX)
 
@@ -196,14 +198,29 @@ _NONFINITE = (sympy.zoo, sympy.nan, sympy.oo, -sympy.oo)
 _NONFINITE_IDS = frozenset(map(id, _NONFINITE))
 
 
+def _check_rational(r: sympy.Rational, coefficient: bool = False) -> None:
+    """A rational constant must be a ratio of two doubles (CasADi divides its numerator by its denominator)."""
+    what = "a coefficient" if coefficient else "a constant"
+    if abs(r.p) > _FLOAT_MAX_INT * r.q:
+        raise ExpressionError(f"{what} is too large for a double" + (" (numbers multiplied together: 1e300*1e300*x "
+                                                                     "is 1e600*x)" if coefficient else ""))
+    if r.q.bit_length() > MAX_RATIONAL_BITS:
+        raise ExpressionError(f"{what} needs more than {MAX_RATIONAL_BITS} bits to represent exactly")
+    if abs(r.p) > _FLOAT_MAX_INT or r.q > _FLOAT_MAX_INT:
+        raise ExpressionError(f"{what} is beyond the range of a double (too small, or too many digits for its "
+                              "size: 1e-300*1e-300 is 1e-600); use numbers between about 1e-300 and 1e300")
+
+
 def _check_node(node: sympy.Expr) -> None:
     """Reject a freshly built node that is infinite, undefined, too big or a too-high power."""
     if id(node) in _NONFINITE_IDS:  # identity test: sympy's == would sympify
         raise ExpressionError("the result is infinite or undefined (e.g. division by zero, log(0))")
-    if node.is_Rational and abs(node.p) > _FLOAT_MAX_INT * node.q:
-        raise ExpressionError("a constant is too large for a double")
-    if node.is_Rational and node.q.bit_length() > MAX_RATIONAL_BITS:
-        raise ExpressionError(f"a constant needs more than {MAX_RATIONAL_BITS} bits to represent exactly")
+    if node.is_Rational:
+        _check_rational(node)
+    # sympy folds the numbers of a product into one coefficient (1e300*1e300*x -> 10**600*x): check it
+    for part in node.args if node.is_Mul or node.is_Add else ():
+        if part.is_Rational:
+            _check_rational(part, coefficient=node.is_Mul)
     # sympy merges powers ((x**64)**64 -> x**4096, x**64*x -> x**65): check what it produced
     for part in (node, *node.args) if node.is_Mul else (node,):
         if part.is_Pow and part.exp.is_Rational and not part.base.is_Rational:
@@ -579,3 +596,74 @@ def parse_condition(text: str, symbols: Mapping[str, sympy.Symbol]) -> Boolean:
         As for `parse_expression`.
     """
     return _parse(text, symbols, condition=True)
+
+
+# ---------------------------------------------------------------- whole-expression checks for the loader
+
+#: the functions of the language whose derivatives are impulses (sympy: DiracDelta), by sympy class
+NONSMOOTH_FUNCTIONS: Mapping[type, str] = MappingProxyType({sympy.Abs: "abs", sympy.sign: "sign", sympy.Min: "min",
+                                                          sympy.Max: "max", sympy.Piecewise: "if_else"})
+
+
+def nonsmooth_function(expr: sympy.Basic) -> str | None:
+    """The language name of a non-differentiable function in ``expr`` (abs, sign, min, max, if_else), or None.
+
+    sympy writes ``sqrt(x**2)`` of a real ``x`` as ``Abs(x)``, so that counts as abs.
+    """
+    for cls, name in NONSMOOTH_FUNCTIONS.items():
+        if expr.has(cls):
+            return name
+    return None
+
+
+def _value_check(node: sympy.Basic, seen: set) -> str | None:
+    if node in seen:
+        return None
+    seen.add(node)
+    if isinstance(node, sympy.Expr):
+        if id(node) in _NONFINITE_IDS or node is sympy.I:
+            return None            # reported by the caller with a clearer message
+        try:
+            _check_node(node)
+            if not node.free_symbols and not node.is_Rational and not node.is_Atom:
+                _numeric(node)
+                return None        # a finite real constant: nothing inside it can be wrong
+        except ExpressionError as exc:
+            return exc.message
+    for arg in node.args:
+        problem = _value_check(arg, seen)
+        if problem:
+            return problem
+    return None
+
+
+def value_problem(expr: sympy.Basic, values: Mapping[sympy.Symbol, sympy.Rational]) -> str | None:
+    """What goes wrong when the parameters of ``expr`` take their ``values``, or None.
+
+    A parsed expression is checked with its parameters as symbols; with their values a division
+    by a zero parameter, the square root or logarithm of a negative one, or a constant beyond the
+    range of a double can appear (``a/k`` with ``k = 0``, ``sqrt(k)`` with ``k = -1``,
+    ``k**64*x`` with ``k = 1e15``).  Gives up (None) after :data:`VALUE_CHECK_SECONDS`.
+    """
+    from flatnr.core.timeout import attempt
+
+    used = {s: v for s, v in values.items() if s in expr.free_symbols}
+    if not used:
+        return None
+    shown = ", ".join(f"{s} = {float(v):g}" for s, v in sorted(used.items(), key=lambda kv: str(kv[0])))
+
+    def check() -> str | None:
+        try:
+            value = expr.xreplace(used)
+        except Exception:  # noqa: BLE001 - sympy raises many types for impossible values
+            return f"cannot be evaluated with the parameter values ({shown})"
+        if value.has(*_NONFINITE):
+            return (f"is infinite or undefined with the parameter values ({shown}): a division by zero or the log "
+                    "of 0; change the parameter or the expression")
+        if value.has(sympy.I):
+            return (f"is complex with the parameter values ({shown}): the square root or log of a negative number "
+                    "(or asin/acos beyond 1); change the parameter or the expression")
+        problem = _value_check(value, set())
+        return None if problem is None else f"with the parameter values ({shown}): {problem}"
+
+    return attempt(VALUE_CHECK_SECONDS, check, default=None)

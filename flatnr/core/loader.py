@@ -3,21 +3,33 @@
 All checking of user input happens here, and every problem found is collected
 so the user sees them all at once: ``path: key (line N): what is wrong``.
 Expressions go through :mod:`flatnr.core.expr`, never through eval.
+
+Limits (checked before any expression is parsed; the message names the limit):
+:data:`MAX_FILE_BYTES` bytes per file, :data:`MAX_STATES` states,
+:data:`MAX_INPUTS` inputs (and as many flat or tracked outputs),
+:data:`MAX_PARAMETERS` parameters, :data:`MAX_CONDITIONS` region
+inequalities; the controller step ``dt`` and the horizon are at least
+:data:`MIN_DT` seconds; no number may be subnormal (nonzero and below
+2.2e-308 in magnitude).  Only regular files are read (a FIFO or a device is
+refused before it is opened, so it cannot block); a UTF-8 byte-order mark
+at the start is accepted.
 """
 from __future__ import annotations
 
 import difflib
+import errno
 import math
 import os
 import re
+import stat
 import sys
 from decimal import Decimal
 from typing import Any, Mapping
 
 import sympy
 
-from flatnr.core.errors import ExpressionError, ModelError, Problem
-from flatnr.core.expr import parse_condition, parse_expression
+from flatnr.core.errors import ExpressionError, ModelError, Problem, UnreadableFileError
+from flatnr.core.expr import nonsmooth_function, parse_condition, parse_expression, value_problem
 from flatnr.core.lawnames import controller_keys, model_file_problem
 from flatnr.core.names import identifier_problem
 from flatnr.core.model import (
@@ -39,6 +51,14 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 MAX_FILE_BYTES = 1_000_000
+#: at most this many states, inputs, parameters and region inequalities in one model
+MAX_STATES, MAX_INPUTS, MAX_PARAMETERS, MAX_CONDITIONS = 64, 64, 256, 256
+#: the smallest controller step and horizon [s]
+MIN_DT = 1e-6
+#: the predictor laws integrate ``steps`` RK4/Euler steps of every state per controller step; the CasADi
+#: graph (and the time to build it) grows with steps x states, which may be at most this
+MAX_PREDICTOR_WORK = 2048
+_TINY = sys.float_info.min          # below this (and nonzero) a double is subnormal
 SECTIONS = ("name", "description", "states", "inputs", "parameters", "dynamics",
             "flat_outputs", "outputs", "assumptions", "controller")
 #: every key some law reads (flatnr.core.lawnames): a file may configure a law that --law selects
@@ -123,23 +143,119 @@ def load_model(path: str | os.PathLike) -> Model:
     return model_from_dict(data, source=source, lines=key_lines(text))
 
 
-def _read_text(source: str) -> str:
-    if not os.path.exists(source):
-        raise ModelError([Problem(source, "", "no such file; give the path of a model .toml file")])
-    if os.path.isdir(source):
-        raise ModelError([Problem(source, "", "is a directory, not a model file; give a .toml file inside it")])
+def regular_file(source: str, what: str = "model file", missing: str = "no such file; give the path of a model .toml file",
+                 directory: str = "is a directory, not a model file; give a .toml file inside it") -> os.stat_result:
+    """``os.stat`` of ``source`` when it is a regular file; else a :class:`ModelError` (exit 2) saying what it is.
+
+    Checked before opening, so that a FIFO or a device never blocks the reader; a file that
+    exists but cannot be examined (permissions, I/O) is an :class:`~flatnr.core.errors.UnreadableFileError` (exit 3).
+    """
     try:
-        size = os.path.getsize(source)
-        if size > MAX_FILE_BYTES:
-            raise ModelError([Problem(source, "", f"file is {size} bytes; model files are limited to {MAX_FILE_BYTES} bytes")])
-        with open(source, "rb") as handle:
-            raw = handle.read(MAX_FILE_BYTES + 1)
+        info = os.stat(source)
+    except FileNotFoundError:
+        raise ModelError([Problem(source, "", missing)]) from None
+    except NotADirectoryError:
+        raise ModelError([Problem(source, "", f"no such file (a part of the path is not a folder); give the "
+                                              f"path of a {what}")]) from None
+    except (OSError, ValueError) as exc:
+        raise UnreadableFileError([Problem(source, "", f"cannot read the file: {_os_reason(exc)}")]) from None
+    kind = file_kind(info.st_mode)
+    if kind == "directory":
+        raise ModelError([Problem(source, "", directory)])
+    if kind != "regular file":
+        raise ModelError([Problem(source, "", f"is a {kind}, not a regular file; give the path of a {what} "
+                                              "(flatnr reads regular files only)")])
+    return info
+
+
+def file_kind(mode: int) -> str:
+    """``regular file``, ``directory``, ``FIFO (named pipe)``, ``socket``, ``character device``, ... of a mode."""
+    for test, name in ((stat.S_ISREG, "regular file"), (stat.S_ISDIR, "directory"), (stat.S_ISFIFO, "FIFO (named pipe)"),
+                       (stat.S_ISSOCK, "socket"), (stat.S_ISCHR, "character device"), (stat.S_ISBLK, "block device")):
+        if test(mode):
+            return name
+    return "special file"
+
+
+def _os_reason(exc: BaseException) -> str:
+    return getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+
+
+def read_regular(source: str, limit: int, what: str = "model file", **messages) -> bytes:
+    """The bytes of the regular file ``source`` (at most ``limit``; larger files are refused before reading).
+
+    ``messages``: ``missing`` and ``directory`` as for :func:`regular_file`.
+    """
+    info = regular_file(source, what, **messages)
+    if info.st_size > limit:
+        raise ModelError([Problem(source, "", f"file is {info.st_size} bytes; {what}s are limited to {limit} bytes")])
+    try:
+        fd = os.open(source, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
+    except FileNotFoundError:
+        raise ModelError([Problem(source, "", messages.get("missing", f"no such file; give the path of a {what}"))]) \
+            from None
     except OSError as exc:
-        raise ModelError([Problem(source, "", f"cannot read the file: {exc.strerror or exc}")]) from None
+        raise UnreadableFileError([Problem(source, "", f"cannot read the file: {_os_reason(exc)}")]) from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):        # replaced between the stat and the open
+            raise ModelError([Problem(source, "", f"is not a regular file; give the path of a {what}")])
+        chunks, size = [], 0
+        while size <= limit:
+            chunk = os.read(fd, min(1 << 20, limit + 1 - size))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as exc:
+        if exc.errno == errno.EAGAIN:
+            raise ModelError([Problem(source, "", f"is not a regular file; give the path of a {what}")]) from None
+        raise UnreadableFileError([Problem(source, "", f"cannot read the file: {_os_reason(exc)}")]) from None
+    finally:
+        os.close(fd)
+    raw = b"".join(chunks)
+    if len(raw) > limit:       # a file that grows, or one whose size stat does not report (/proc)
+        raise ModelError([Problem(source, "", f"file is more than {limit} bytes; {what}s are limited to "
+                                              f"{limit} bytes")])
+    return raw
+
+
+def _read_text(source: str) -> str:
+    raw = read_regular(source, MAX_FILE_BYTES)
+    if raw.startswith(b"\xef\xbb\xbf"):           # a UTF-8 byte-order mark (Windows editors write one)
+        raw = raw[3:]
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ModelError([Problem(source, "", f"not UTF-8 text (bad byte at offset {exc.start}); save the file as UTF-8")]) from None
+
+
+def problem_at(model: Model, key: str, message: str, error: type = ModelError) -> ModelError:
+    """A :class:`ModelError` (or ``error``) for ``key`` of ``model``'s file, with the key's line when the file
+    is readable: ``path: key (line N): message``."""
+    lines: Mapping[str, int] = {}
+    if model.source and model.source != "<python>":
+        try:
+            lines = key_lines(_read_text(model.source))
+        except ModelError:
+            lines = {}
+    col = _Collector(model.source, lines)
+    col.add(key, message)
+    return error(col.problems)
+
+
+def predictor_problem(model: Model, law: str | None) -> ModelError | None:
+    """The cap :data:`MAX_PREDICTOR_WORK` on the predictor laws (``law``, default the model's): a
+    :class:`ModelError` naming ``controller.predictor.steps``, or None."""
+    law = law or model.controller.law
+    if law not in ("predictor", "predictor_ff"):
+        return None
+    steps = model.controller.predictor.steps
+    work = steps * model.n
+    if work <= MAX_PREDICTOR_WORK:
+        return None
+    return problem_at(model, "controller.predictor.steps",
+                      f"{steps} steps x {model.n} states = {work} state updates per prediction; the {law} law allows "
+                      f"at most {MAX_PREDICTOR_WORK} (steps x states, the cap on the predictor's size): use fewer steps")
 
 
 def build_model(**sections: Any) -> Model:
@@ -162,6 +278,9 @@ def model_from_dict(data: Mapping[str, Any], source: str = "<python>",
     col = _Collector(source, lines or {})
     if not isinstance(data, Mapping):
         raise ModelError([Problem(source, "", "a model must be a table of sections")])
+    _check_sizes(col, data)
+    if col.problems:            # before any expression is parsed: the work is bounded by the caps
+        raise ModelError(col.problems)
     for key in data:
         if key not in SECTIONS:
             col.add(str(key), f"unknown section{_suggest(str(key), SECTIONS)}; allowed: {', '.join(SECTIONS)}")
@@ -202,11 +321,39 @@ def model_from_dict(data: Mapping[str, Any], source: str = "<python>",
     region = _region(col, data.get("assumptions"), symbols)
     controller = _controller(col, data.get("controller"), max(len(outputs), 1))
 
+    values = {p.symbol: p.exact for p in parameters}
+    checked = [(f"dynamics.{s.name}", e) for s, e in zip(states, dynamics) if e is not None]
+    checked += [(f"flat_outputs.{o.name}", o.expr) for o in flat]
+    checked += [(f"outputs.{o.name}", o.expr) for o in outputs if o not in flat]
+    checked += [(f"assumptions.region[{i}]", c.expr) for i, c in enumerate(region)]
+    for key, expr in checked if not col.problems else ():     # the parameter values, once everything parses
+        problem = value_problem(expr, values)
+        if problem:
+            col.add(key, problem)
     if col.problems:
         raise ModelError(col.problems)
     return Model(name=name, description=description, states=states, inputs=inputs,
                  parameters=parameters, dynamics=dynamics, flat_outputs=flat,
                  outputs=outputs, region=region, controller=controller, source=source)
+
+
+# --- sizes ---------------------------------------------------------------------
+
+def _check_sizes(col, data: Mapping[str, Any]) -> None:
+    """The caps on the number of entries (:data:`MAX_STATES` ...), checked before anything is parsed."""
+    for section, limit, noun in (("states", MAX_STATES, "states"), ("inputs", MAX_INPUTS, "inputs"),
+                                 ("parameters", MAX_PARAMETERS, "parameters"),
+                                 ("flat_outputs", MAX_INPUTS, "flat outputs"), ("outputs", MAX_INPUTS, "outputs"),
+                                 ("dynamics", MAX_STATES, "dynamics entries")):
+        table = data.get(section)
+        if isinstance(table, Mapping) and len(table) > limit:
+            col.add(section, f"{len(table)} {noun} declared; flatnr handles at most {limit} "
+                    f"(the cap on {noun} per model)")
+    assumptions = data.get("assumptions")
+    region = assumptions.get("region") if isinstance(assumptions, Mapping) else None
+    if isinstance(region, list) and len(region) > MAX_CONDITIONS:
+        col.add("assumptions.region", f"{len(region)} inequalities; flatnr handles at most {MAX_CONDITIONS} "
+                "(the cap on region inequalities per model)")
 
 
 # --- sections ------------------------------------------------------------------
@@ -294,7 +441,23 @@ def _states(col, value, taken) -> tuple[State, ...]:
     return tuple(out)
 
 
-def _number(col, key, value, positive=False) -> float | None:
+def _digits(value: int) -> int:
+    """Decimal digits of ``|value|`` without str() (Python refuses to print integers of more than 4300 digits)."""
+    bits = abs(value).bit_length()
+    if bits <= 4000:
+        return len(str(abs(value)))
+    return int(bits * math.log10(2)) + 1       # exact to one digit, enough for a message
+
+
+def _show(value: Any, limit: int = 60) -> str:
+    """A short, safe repr of a user value for messages (huge integers and long strings shortened)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value).bit_length() > 200:
+        return f"an integer of {_digits(value)} digits"
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _number(col, key, value, positive=False, minimum: float | None = None) -> float | None:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         col.add(key, f"must be a number, got {_kind(value)}")
         return None
@@ -302,11 +465,18 @@ def _number(col, key, value, positive=False) -> float | None:
         col.add(key, f"must be finite, got {value}")
         return None
     if abs(value) > 1e15:  # before any float conversion: math.isfinite overflows on huge TOML integers
-        col.add(key, f"{'a number with ' + str(len(str(abs(value)))) + ' digits' if isinstance(value, int) else value} "
+        col.add(key, f"{'a number with ' + str(_digits(value)) + ' digits' if isinstance(value, int) else value} "
                 "is too large (|value| <= 1e15)")
+        return None
+    if value != 0 and abs(value) < _TINY:
+        col.add(key, f"{value!r} is a subnormal number (nonzero but below {_TINY:.3g} in magnitude); "
+                "use 0 or a larger value")
         return None
     if positive and value <= 0:
         col.add(key, f"must be positive, got {value}")
+        return None
+    if minimum is not None and value < minimum:
+        col.add(key, f"{value:g} is below the smallest allowed value {minimum:g}")
         return None
     return float(value)
 
@@ -387,6 +557,11 @@ def _outputs(col, data, section, symbols, input_symbols, taken) -> tuple[Output,
     for name, text in (table or {}).items():
         key = f"{section}.{name}"
         expr = _parse(col, key, text, symbols)
+        if section == "flat_outputs" and expr is not None and nonsmooth_function(expr):
+            col.add(key, f"uses {nonsmooth_function(expr)}, which is not differentiable everywhere (its derivatives "
+                    "are impulses; sympy writes sqrt(x**2) as abs(x)): a flat output is differentiated up to its "
+                    "order, so write a smooth expression")
+            expr = None
         if section == "flat_outputs":
             ok = _claim(col, taken, section, name)
         else:  # tracked outputs may reuse flat output names
@@ -434,12 +609,13 @@ def _controller(col, value, n_outputs) -> ControllerConfig:
             col.add(f"controller.{k}", f"unknown key{_suggest(str(k), CONTROLLER_KEYS)}; allowed: {', '.join(CONTROLLER_KEYS)}")
     base = ControllerConfig()
     law = table.get("law", base.law)
-    problem = model_file_problem(law)
+    problem = model_file_problem(law) if isinstance(law, str) else f"must be a string naming a law, got {_kind(law)}"
     if problem:
         col.add("controller.law", problem)
         law = base.law
-    horizon = _number(col, "controller.horizon", table["horizon"], positive=True) if "horizon" in table else base.horizon
-    dt = _number(col, "controller.dt", table["dt"], positive=True) if "dt" in table else base.dt
+    horizon = (_number(col, "controller.horizon", table["horizon"], positive=True, minimum=MIN_DT)
+               if "horizon" in table else base.horizon)
+    dt = _number(col, "controller.dt", table["dt"], positive=True, minimum=MIN_DT) if "dt" in table else base.dt
     alpha = _alpha(col, table.get("alpha", list(base.alpha)), n_outputs)
     if horizon and dt and dt > horizon:
         col.add("controller.dt", f"the controller step dt = {dt:g} exceeds the horizon T = {horizon:g}")
@@ -474,11 +650,12 @@ def _predictor(col, value) -> PredictorConfig:
         if k not in ("method", "steps"):
             col.add(f"controller.predictor.{k}", "unknown key; allowed: method, steps")
     method = value.get("method", "rk4")
-    if method not in PREDICTOR_METHODS:
-        col.add("controller.predictor.method", f"unknown method {method!r}; choose one of {', '.join(PREDICTOR_METHODS)}")
+    if not isinstance(method, str) or method not in PREDICTOR_METHODS:
+        col.add("controller.predictor.method", f"unknown method {_show(method)}; choose one of "
+                f"{', '.join(PREDICTOR_METHODS)}")
         method = "rk4"
     steps = value.get("steps", 8)
     if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= 10_000:
-        col.add("controller.predictor.steps", f"must be an integer from 1 to 10000, got {steps!r}")
+        col.add("controller.predictor.steps", f"must be an integer from 1 to 10000, got {_show(steps)}")
         steps = 8
     return PredictorConfig(method, steps)

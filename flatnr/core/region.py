@@ -55,17 +55,25 @@ def _bounds_from(cond: sympy.Basic, values: Mapping, out: dict) -> None:
         bounds[1] = c if bounds[1] is None else min(c, bounds[1])
 
 
-def region_box(model: Model) -> dict[sympy.Symbol, Interval]:
-    """A sampling interval for every state and input."""
+def declared_bounds(model: Model) -> dict[sympy.Symbol, tuple[float | None, float | None]]:
+    """The bounds the model declares for its states and inputs: the inputs' min/max and the simple
+    region inequalities (``v > 0``, ``-1 < x < 1``, ``abs(phi) < c``); None where nothing is declared
+    (:func:`region_box` samples such a variable in a default interval, which is no bound)."""
     raw: dict = {}
     for i in model.inputs:
         raw[i.symbol] = [i.min, i.max]
     values = model.parameter_values
     for cond in model.region:
         _bounds_from(cond.expr, values, raw)
+    return {sym: tuple(raw.get(sym, (None, None))) for sym in model.x + model.u}
+
+
+def region_box(model: Model) -> dict[sympy.Symbol, Interval]:
+    """A sampling interval for every state and input."""
+    raw = declared_bounds(model)
     box = {}
     for sym in model.x + model.u:
-        lo, hi = raw.get(sym, [None, None])
+        lo, hi = raw[sym]
         if lo is None and hi is None:
             lo, hi = -DEFAULT_HALF_WIDTH, DEFAULT_HALF_WIDTH
         elif lo is None:
@@ -95,7 +103,8 @@ def region_test(model: Model):
     def test(*values):
         with np.errstate(invalid="ignore"):
             out = np.asarray(fn(*values), dtype=bool)
-        return np.broadcast_to(out, np.broadcast(*values).shape)
+        # np.broadcast takes at most 64 arrays (32 before numpy 2); broadcast_shapes takes any number
+        return np.broadcast_to(out, np.broadcast_shapes(*(np.shape(v) for v in values)))
     return test
 
 

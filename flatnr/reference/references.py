@@ -32,6 +32,13 @@ a plant at rest is not asked for a velocity jump.
 * :func:`from_csv` -- a table ``t, <one column per output>`` interpolated by
   a cubic spline.
 
+:func:`fitted_reference` sizes an analytic reference from the operating
+region: where a tracked output is a state (or input) with declared bounds
+(``[assumptions] region``, inputs' min/max), the reference is scaled down
+(its speed, radius, shift or step) until its excursion over the run uses at
+most :data:`REGION_FILL` of the room between ``y0`` and each bound; outputs
+without declared bounds (a position, say) do not limit it.
+
 Every other output stays at ``y0``.  With one tracked output (double
 integrator, Van der Pol, cart-pole) ``circle`` and ``lemniscate`` become
 sinusoids (``y0 + A sin(w t)`` with ``A w`` the initial rate; the figure
@@ -53,12 +60,13 @@ import numpy as np
 
 from flatnr.core.plant import parameter_vector, plant_of
 from flatnr.core.errors import FlatnrError
+from flatnr.core.region import declared_bounds
 from flatnr.reference.table import Tabulated, from_csv
 from flatnr.reference.base import Reference, as_times, as_tuple, format_vector, ramp_time, smooth_value, smoothstep
 
-__all__ = ["KINDS", "Circle", "LaneChange", "Lemniscate", "Reference", "Sinusoid", "Step", "Tabulated", "circle",
-           "from_csv", "initial_motion", "lane_change", "lemniscate", "make_reference", "ramp_time", "smoothstep",
-           "step"]
+__all__ = ["KINDS", "REGION_FILL", "Circle", "LaneChange", "Lemniscate", "Reference", "Sinusoid", "Step", "Tabulated",
+           "circle", "fitted_reference", "from_csv", "initial_motion", "lane_change", "lemniscate", "make_reference",
+           "output_bounds", "ramp_time", "region_scale", "smoothstep", "step"]
 
 KINDS = ("circle", "lemniscate", "lane_change", "step")
 #: speed used when the initial output rate is (nearly) zero [output units / s]
@@ -73,6 +81,8 @@ PERIOD = 20.0
 LANE_WIDTH, LANE_START, LANE_DURATION = 3.5, 2.0, 4.0
 #: size of the step on every output [output units], its time and smoothing width [s]
 STEP_SIZE, STEP_TIME, STEP_WIDTH = 1.0, 1.0, 0.2
+#: a fitted reference uses at most this share of the room between the initial output and a declared bound
+REGION_FILL = 0.5
 
 
 def _rot(angle: float) -> np.ndarray:
@@ -333,48 +343,51 @@ class Step(Reference):
 # ----------------------------------------------------------------------------
 # builders
 # ----------------------------------------------------------------------------
-def circle(names: Sequence[str], y0, y0dot, period: float = PERIOD) -> Reference:
-    """A circle through ``y0`` tangent to the initial motion (a sinusoid for one output)."""
+def circle(names: Sequence[str], y0, y0dot, period: float = PERIOD, scale: float = 1.0) -> Reference:
+    """A circle through ``y0`` tangent to the initial motion (a sinusoid for one output); ``scale``
+    multiplies the speed (and so the radius)."""
     names, y0 = tuple(names), np.asarray(y0, float)
     w = 2 * math.pi / period
     if len(names) == 1:
         rate, ramp = _scalar_rate(y0dot)
-        return Sinusoid(names, y0, ramp, amplitude=rate / w, omega=w)
+        return Sinusoid(names, y0, ramp, amplitude=scale * rate / w, omega=w)
     speed, heading, ramp = _planar(y0dot)
-    radius = speed / w
+    radius = scale * speed / w
     normal = np.array([-math.sin(heading), math.cos(heading)])
     center = y0[:2] + radius * normal
     return Circle(names, y0, ramp, center=center, radius=radius, omega=w, phase=heading - math.pi / 2)
 
 
-def lemniscate(names: Sequence[str], y0, y0dot, period: float = PERIOD) -> Reference:
-    """A figure eight through ``y0`` leaving along the initial motion (a sinusoid for one output)."""
+def lemniscate(names: Sequence[str], y0, y0dot, period: float = PERIOD, scale: float = 1.0) -> Reference:
+    """A figure eight through ``y0`` leaving along the initial motion (a sinusoid for one output);
+    ``scale`` multiplies the speed (and so the size)."""
     names, y0 = tuple(names), np.asarray(y0, float)
     w = 2 * math.pi / period
     if len(names) == 1:
         # the figure eight's lateral coordinate: twice the frequency, initial rate as measured
         rate, ramp = _scalar_rate(y0dot)
-        return Sinusoid(names, y0, ramp, amplitude=rate / (2 * w), omega=2 * w)
+        return Sinusoid(names, y0, ramp, amplitude=scale * rate / (2 * w), omega=2 * w)
     speed, heading, ramp = _planar(y0dot)
     # the local curve leaves the origin at 45 degrees with speed size * w * sqrt(2)
-    return Lemniscate(names, y0, ramp, origin=y0[:2], size=speed / (w * math.sqrt(2)), omega=w,
+    return Lemniscate(names, y0, ramp, origin=y0[:2], size=scale * speed / (w * math.sqrt(2)), omega=w,
                       angle=heading - math.pi / 4)
 
 
-def lane_change(names: Sequence[str], y0, y0dot) -> Reference:
-    """Forward at the initial speed along the initial heading, shifted :data:`LANE_WIDTH` to the left."""
+def lane_change(names: Sequence[str], y0, y0dot, scale: float = 1.0) -> Reference:
+    """Forward at the initial speed along the initial heading, shifted :data:`LANE_WIDTH` to the left;
+    ``scale`` multiplies the speed and the shift."""
     names = tuple(names)
     if len(names) == 1:
-        return LaneChange(names, y0, speed=0.0)
+        return LaneChange(names, y0, speed=0.0, shift=scale * LANE_WIDTH)
     speed, heading, ramp = _planar(y0dot)
-    return LaneChange(names, y0, ramp, speed=speed, heading=heading)
+    return LaneChange(names, y0, ramp, speed=scale * speed, heading=heading, shift=scale * LANE_WIDTH)
 
 
-def step(names: Sequence[str], y0, y0dot) -> Reference:
-    """``y0 + y0' t`` plus :data:`STEP_SIZE` on every output at :data:`STEP_TIME` (smoothed)."""
+def step(names: Sequence[str], y0, y0dot, scale: float = 1.0) -> Reference:
+    """``y0 + y0' t`` plus :data:`STEP_SIZE` (times ``scale``) on every output at :data:`STEP_TIME` (smoothed)."""
     names = tuple(names)
     vel = np.where(np.abs(np.asarray(y0dot, float)) >= SPEED_TOL, y0dot, 0.0)
-    return Step(names, y0, size=(STEP_SIZE,) * len(names), velocity=vel)
+    return Step(names, y0, size=(scale * STEP_SIZE,) * len(names), velocity=vel)
 
 
 BUILDERS = {"circle": circle, "lemniscate": lemniscate, "lane_change": lane_change, "step": step}
@@ -393,6 +406,58 @@ def initial_motion(model, names: Sequence[str], x0, u0, params=None) -> tuple[np
     return np.array(y0, float).ravel(), np.array(rate, float).ravel()
 
 
+def output_bounds(model, names: Sequence[str]) -> list[tuple[float | None, float | None] | None]:
+    """Per tracked output: the declared bounds ``(lo, hi)`` of the state or input it is (None: it is an
+    expression, or nothing bounds it; :func:`flatnr.core.region.declared_bounds`)."""
+    bounds = declared_bounds(model)
+    by_name = {o.name: o for o in model.flat_outputs + model.outputs}
+    out = []
+    for name in names:
+        expr = by_name[name].expr
+        b = bounds.get(expr) if getattr(expr, "is_Symbol", False) else None
+        out.append(b if b is not None and (b[0] is not None or b[1] is not None) else None)
+    return out
+
+
+def region_scale(ref: Reference, y0, bounds, duration: float, horizon: float = 0.0) -> float:
+    """The largest ``s <= 1`` such that ``s`` times the excursion of ``ref`` over ``[0, duration + horizon]``
+    uses at most :data:`REGION_FILL` of the room between ``y0`` and each declared bound."""
+    t = np.linspace(0.0, float(duration) + float(horizon), 4001)
+    v = ref.value(t)
+    y0 = np.asarray(y0, float)
+    scale = 1.0
+    for i, b in enumerate(bounds):
+        if b is None or i >= v.shape[1]:
+            continue
+        lo, hi = b
+        up, down = float(np.max(v[:, i]) - y0[i]), float(y0[i] - np.min(v[:, i]))
+        for room, reach in ((None if hi is None else hi - y0[i], up), (None if lo is None else y0[i] - lo, down)):
+            if room is not None and room > 0 and reach > 0 and np.isfinite(reach):
+                scale = min(scale, REGION_FILL * room / reach)
+    return float(scale)
+
+
+def fitted_reference(kind: str, model, law, x0, u0, duration: float, horizon: float = 0.0) -> tuple[Reference, float]:
+    """``(reference, scale)``: the analytic reference ``kind`` of :func:`make_reference`, scaled down by
+    ``scale <= 1`` where it would leave the declared bounds of a tracked output (:func:`region_scale`)."""
+    if kind not in BUILDERS:
+        raise FlatnrError(f"unknown reference {kind!r}; choose one of {', '.join(KINDS)}")
+    names = tuple(law.output_names)
+    y0, rate = _initial(model, names, x0, u0, law)
+    ref = BUILDERS[kind](names, y0, rate)
+    scale = region_scale(ref, y0, output_bounds(model, names), duration, horizon)
+    if scale < 1.0:
+        ref = BUILDERS[kind](names, y0, rate, scale=scale)
+    return ref, scale
+
+
+def _initial(model, names, x0, u0, law):
+    y0, rate = initial_motion(model, names, x0, u0, law.defaults.get("p"))
+    if not (np.all(np.isfinite(y0)) and np.all(np.isfinite(rate))):
+        raise FlatnrError(f"model '{model.name}': the outputs or their rate are not finite at the initial point")
+    return y0, rate
+
+
 def make_reference(kind_or_csv_path, model, law, x0, u0) -> Reference:
     """The reference ``kind_or_csv_path`` names (one of :data:`KINDS` or a ``.csv`` file) for ``law``'s outputs.
 
@@ -402,9 +467,7 @@ def make_reference(kind_or_csv_path, model, law, x0, u0) -> Reference:
     spec = os.fspath(kind_or_csv_path)
     names = tuple(law.output_names)
     if spec in BUILDERS:
-        y0, rate = initial_motion(model, names, x0, u0, law.defaults.get("p"))
-        if not (np.all(np.isfinite(y0)) and np.all(np.isfinite(rate))):
-            raise FlatnrError(f"model '{model.name}': the outputs or their rate are not finite at the initial point")
+        y0, rate = _initial(model, names, x0, u0, law)
         return BUILDERS[spec](names, y0, rate)
     if spec.lower().endswith(".csv") or os.path.isfile(spec):
         return from_csv(spec, names)

@@ -5,8 +5,10 @@ Split from :mod:`flatnr.reference.references` (which re-exports both names) to k
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import ClassVar
@@ -14,9 +16,17 @@ from typing import ClassVar
 import numpy as np
 
 from flatnr.core.errors import FlatnrError, ModelError, Problem
+from flatnr.core.loader import read_regular
 from flatnr.reference.base import Reference, as_times
 
-__all__ = ["Tabulated", "from_csv"]
+__all__ = ["MAX_CSV_BYTES", "MAX_CSV_COLUMNS", "MAX_CSV_ROWS", "MAX_CSV_TIME", "Tabulated", "from_csv"]
+
+#: caps on a reference table, checked before (bytes) and while (columns, rows, times) it is read
+MAX_CSV_BYTES = 64 * 1024 * 1024
+MAX_CSV_COLUMNS = 1024
+MAX_CSV_ROWS = 1_000_000
+#: |t| of a table row [s] (about 31.7 years)
+MAX_CSV_TIME = 1e9
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,31 +90,52 @@ class Tabulated(Reference):
 # ----------------------------------------------------------------------------
 # CSV
 # ----------------------------------------------------------------------------
+def _short(cell: str, limit: int = 40) -> str:
+    text = repr(cell)
+    return text if len(text) <= limit else text[:limit - 4] + "...'"
+
+
 def from_csv(path, names: Sequence[str]) -> Tabulated:
     """Read a reference table: a header ``t,<name>,...`` then one row per time (seconds).
 
     Columns may come in any order and extra columns are ignored; every cell
     of the used columns must be a finite number, the times strictly
-    increasing, at least 2 rows.  Blank lines are skipped.  Every problem is
-    reported (file, line, column) in one :class:`~flatnr.core.errors.ModelError`.
+    increasing and within +-:data:`MAX_CSV_TIME`, at least 2 rows.  Blank
+    lines are skipped.  Every problem is reported (file, line, column) in one
+    :class:`~flatnr.core.errors.ModelError`.  Only a regular file is read (a
+    FIFO is refused before it is opened), of at most :data:`MAX_CSV_BYTES`
+    bytes, :data:`MAX_CSV_COLUMNS` columns and :data:`MAX_CSV_ROWS` rows.
     """
     path = os.fspath(path)
     names = tuple(names)
+    raw = read_regular(path, MAX_CSV_BYTES, "reference table", missing="reference file not found",
+                       directory="is a directory, not a reference table; give a CSV file")
     try:
-        with open(path, newline="", encoding="utf-8-sig") as fh:
-            rows = [(i, row) for i, row in enumerate(csv.reader(fh), start=1)]
-    except FileNotFoundError:
-        raise FlatnrError(f"{path}: reference file not found") from None
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise FlatnrError(f"{path}: cannot read the reference table (not UTF-8 text: bad byte at offset "
+                          f"{exc.start}); save it as UTF-8") from None
+    rows = []
+    try:
+        for i, row in enumerate(csv.reader(io.StringIO(text, newline="")), start=1):
+            if len(row) > MAX_CSV_COLUMNS:
+                raise ModelError([Problem(path, f"line {i}", f"{len(row)} columns; a reference table has at most "
+                                                             f"{MAX_CSV_COLUMNS} (the cap on table columns)")])
+            row = [c.strip() for c in row]
+            if any(row):
+                rows.append((i, row))
+            if len(rows) > MAX_CSV_ROWS + 1:
+                raise ModelError([Problem(path, f"line {i}", f"more than {MAX_CSV_ROWS} data rows; a reference "
+                                                             "table has at most that many (the cap on table rows)")])
+    except csv.Error as exc:
         raise FlatnrError(f"{path}: cannot read the reference table ({exc})") from None
-    rows = [(i, [c.strip() for c in row]) for i, row in rows if any(c.strip() for c in row)]
     wanted = ("t",) + names
     expect = ", ".join(wanted)
     if not rows:
         raise ModelError([Problem(path, "line 1", f"empty file; expected a header row '{expect}' and data rows")])
     head_line, header = rows[0]
     problems = []
-    dup = sorted({c for c in header if header.count(c) > 1})
+    dup = sorted(c for c, k in Counter(header).items() if k > 1)       # linear, not quadratic, in the columns
     for c in dup:
         problems.append(Problem(path, f"line {head_line}", f"column '{c}' appears more than once"))
     missing = [c for c in wanted if c not in header]
@@ -113,7 +144,8 @@ def from_csv(path, names: Sequence[str]) -> Tabulated:
                                 f"missing column '{c}' (the header must name t and every tracked output: {expect})"))
     if problems:
         raise ModelError(problems)
-    cols = [header.index(c) for c in wanted]
+    position = {c: j for j, c in enumerate(header)}
+    cols = [position[c] for c in wanted]
     data = []
     for line, row in rows[1:]:
         if len(row) != len(header):
@@ -125,12 +157,16 @@ def from_csv(path, names: Sequence[str]) -> Tabulated:
             try:
                 v = float(cell)
             except ValueError:
-                problems.append(Problem(path, f"line {line}, column '{name}'", f"{cell!r} is not a number"))
+                problems.append(Problem(path, f"line {line}, column '{name}'", f"{_short(cell)} is not a number"))
                 v = math.nan
             else:
                 if not math.isfinite(v):
                     problems.append(Problem(path, f"line {line}, column '{name}'",
-                                            f"{cell!r} is not a finite number (NaN or infinity)"))
+                                            f"{_short(cell)} is not a finite number (NaN or infinity)"))
+                elif name == "t" and abs(v) > MAX_CSV_TIME:
+                    problems.append(Problem(path, f"line {line}, column 't'",
+                                            f"time {v:g} is beyond +-{MAX_CSV_TIME:g} s (the cap on table times)"))
+                    v = math.nan
             vals.append(v)
         data.append((line, vals))
     if len(data) < 2 and not problems:

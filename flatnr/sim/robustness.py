@@ -25,7 +25,8 @@ from flatnr.control.registry import require_law
 from flatnr.core.errors import FlatnrError
 from flatnr.core.model import Model
 from flatnr.core.region import region_box
-from flatnr.sim.verify import verify
+from flatnr.sim.simulate import check_run_size
+from flatnr.sim.verify import EXIT_CODES, verify
 
 __all__ = ["RobustnessRow", "RobustnessTable", "robustness", "NOISE_FRACTION", "SATURATION_FRACTION"]
 
@@ -41,7 +42,7 @@ class RobustnessRow:
     condition: str
     rmse: float | None
     peak_error: float | None
-    verdict: str               # converged | bounded | diverged | n/a
+    verdict: str               # a verdict of flatnr.sim.verify.VERDICTS, or n/a
     note: str = ""
 
 
@@ -52,6 +53,11 @@ class RobustnessTable:
     reference: str
     duration: float
     rows: tuple[RobustnessRow, ...]
+
+    @property
+    def exit_code(self) -> int:
+        """``flatnr verify``'s exit code of the nominal loop (0 converged or bounded, 1 otherwise)."""
+        return EXIT_CODES.get(self.rows[0].verdict, 1) if self.rows else 1
 
     def to_dict(self) -> dict:
         return {"model": self.model, "law": self.law, "reference": self.reference, "duration": self.duration,
@@ -84,8 +90,12 @@ def robustness(model: Model, law: str | None = None, reference: str | None = Non
     when every nominal loop diverges only the nominal row is reported.
     ``transform`` reuses a derived flat transformation.
     """
-    if duration <= 0:
-        raise FlatnrError(f"--duration must be positive, not {duration}")
+    if not (isinstance(duration, (int, float)) and not isinstance(duration, bool) and np.isfinite(duration)
+            and duration > 0):
+        raise FlatnrError(f"--duration must be a positive number of seconds, not {duration!r}")
+    check_run_size(duration, model.controller.dt, model.n, model.m,
+                   what=f"{model.source}: controller.dt / --duration: each run",
+                   advice="shorten --duration or raise controller.dt in the model file")
     law = require_law(model, law, "robustness")
     candidates = AUTO_REFERENCES if reference is None else (reference,)
     for reference in candidates:

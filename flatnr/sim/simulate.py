@@ -15,7 +15,7 @@ import contextlib
 import io
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Callable
 
@@ -23,14 +23,92 @@ import casadi as ca
 import numpy as np
 
 from flatnr.control.laws import Law
+from flatnr.core.errors import FlatnrError, LimitError
 from flatnr.core.plant import CVODES_ATOL as ATOL, CVODES_RTOL as RTOL, output_function, parameter_vector, plant_rk4, plant_step
 from flatnr.sim.loop import BLOWUP, SampledLoop, bounded, loop_state, no_limits
 
-__all__ = ["BLOWUP", "Simulation", "simulate"]
+__all__ = ["BLOWUP", "MAX_MEMORY", "MAX_STEPS", "Simulation", "check_run_size", "consistent_law", "run_memory",
+           "simulate"]
 
 #: local (per controller step) relative error the RK4 run must reach (else CVODES is used)
 CHECKED_RTOL = 1e-10
 MAX_SUBSTEPS = 64
+#: at most this many controller steps (duration / dt) in one simulation
+MAX_STEPS = 1_000_000
+#: the estimated memory of one simulation (:func:`run_memory`) may not exceed this [bytes]
+MAX_MEMORY = 2 * 1024 ** 3
+
+
+def run_memory(steps: int, n: int, m: int, nz: int | None = None, nref: int | None = None) -> int:
+    """Estimated peak memory of a simulation of ``steps`` controller steps [bytes].
+
+    Per step the run holds the loop state ``[x; z; u_prev]`` and the outputs ``[u; status; u_applied]``
+    about four times over (CasADi's result, its numpy copy, the error check's halves, the
+    transposed record), the reference ahead and now, the noise and the outputs: 8 bytes each.
+    ``nz`` defaults to ``n + m`` (a generous controller state), ``nref`` to ``2 m``.
+    """
+    nz = n + m if nz is None else nz
+    nref = 2 * m if nref is None else nref
+    per_step = 4 * (n + nz + m) + 4 * (2 * m + 1) + 2 * nref + 2 * n + 2 * m
+    return 8 * int(steps) * per_step
+
+
+def check_run_size(duration: float, dt: float, n: int, m: int, nz: int | None = None, nref: int | None = None,
+                   what: str = "the simulation", advice: str = "shorten --duration or raise --dt") -> int:
+    """The number of controller steps of ``duration`` at ``dt``; :class:`LimitError` beyond :data:`MAX_STEPS`
+    or :data:`MAX_MEMORY` (checked before any work, so that a huge duration or a tiny ``dt`` is a message
+    and never a MemoryError)."""
+    try:
+        ratio = float(duration) / float(dt)
+    except (ZeroDivisionError, OverflowError, TypeError, ValueError):
+        ratio = float("inf")
+    if not ratio < MAX_STEPS + 0.5:
+        shown = "more than 1e300" if not np.isfinite(ratio) else f"{ratio:.4g}"
+        raise LimitError(f"{what}: {duration:g} s at dt = {dt:g} s is {shown} controller steps; at most "
+                         f"{MAX_STEPS} are simulated (the cap on steps per run): {advice}")
+    steps = int(round(ratio))
+    need = run_memory(steps, n, m, nz, nref)
+    if need > MAX_MEMORY:
+        raise LimitError(f"{what}: {steps} steps of a loop with {n} states and {m} inputs need about "
+                         f"{need / 2 ** 20:.0f} MiB; at most {MAX_MEMORY // 2 ** 20} MiB per run (the memory cap): "
+                         f"{advice}")
+    return steps
+
+
+def _trimmed(step: ca.Function, nz: int) -> ca.Function:
+    """``step`` returning only the last ``nz`` rows of its first output (the next controller state)."""
+    rows = int(step.size1_out(0))
+    kind = ca.SX if step.is_a("SXFunction") else ca.MX        # an SX step stays SX (the loop's SX form needs it)
+    args = [kind.sym(step.name_in(i), step.sparsity_in(i)) for i in range(step.n_in())]
+    outs = list(step(*args))
+    outs[0] = outs[0][rows - nz:]
+    return ca.Function(step.name(), args, outs, step.name_in(), step.name_out())
+
+
+@lru_cache(maxsize=32)
+def consistent_law(law: Law) -> Law:
+    """``law`` with a step (and raw step) whose next controller state has the law's ``nz`` rows.
+
+    The I-CBF wrapper of a law whose controller state is the held input alone (``nz == m``, e.g. the
+    predictor laws on a one-input plant) returns ``[z_nom; u_safe]`` (``nz + m`` rows) instead of
+    ``u_safe``, so the loop state would change size from one step to the next ("cl_step shape
+    mismatch 5 vs 4"; a generated controller would write past its state).  The last ``nz`` rows are
+    the intended state (the held input is always the last ``m`` entries of ``z``).  Any other
+    mismatch is a :class:`~flatnr.core.errors.FlatnrError`.
+    """
+    fixed = {}
+    for name in ("step", "raw"):
+        fn = getattr(law, name, None)
+        if fn is None:
+            continue
+        rows = int(fn.size1_out(0))
+        if rows == law.nz:
+            continue
+        if rows < law.nz or law.nz < law.m:
+            raise FlatnrError(f"the {law.kind} law's step returns a controller state of {rows} entries for "
+                              f"{law.nz}; it cannot run in a closed loop")
+        fixed[name] = _trimmed(fn, law.nz)
+    return replace(law, **fixed) if fixed else law
 
 
 @dataclass(frozen=True)
@@ -248,6 +326,7 @@ def simulate(law: Law, x0, u0, reference: Callable[[np.ndarray], np.ndarray], du
     """
     if integrator not in ("auto", "rk4", "cvodes"):
         raise ValueError(f"integrator must be 'auto', 'rk4' or 'cvodes', not {integrator!r}")
+    law = consistent_law(law)
     d = law.defaults
     alpha = d["alpha"] if alpha is None else np.broadcast_to(np.asarray(alpha, float), d["alpha"].shape)
     T = d["T"] if horizon is None else float(horizon)
@@ -259,7 +338,9 @@ def simulate(law: Law, x0, u0, reference: Callable[[np.ndarray], np.ndarray], du
         pp = parameter_vector(plant)
     else:
         pp = pc
-    steps = int(round(duration / dt))
+    if not (np.isfinite(duration) and duration > 0 and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"duration and dt must be positive and finite, not {duration!r} and {dt!r}")
+    steps = check_run_size(duration, dt, law.model.n, law.m, law.nz, int(law.step.size1_in(2)))
     if steps < 1:
         raise ValueError(f"duration {duration} is shorter than one controller step dt = {dt}")
     t = np.arange(steps + 1) * dt

@@ -26,7 +26,8 @@ error ``e = r - y`` of the tracked outputs and ``|e|`` its Euclidean norm
   starting at the end of the transient) and ``final_peak`` (the last window);
 * input saturation per input: the fraction of controller steps with ``u`` within
   1e-9 of (or beyond) each bound, the fraction beyond the bounds by more than
-  1e-9 (only laws without I-CBF can do that) and ``max |u|``;
+  1e-9 (only laws without I-CBF can do that), the saturation time (seconds at or
+  beyond a bound) and ``max |u|``;
 * ``near`` per input: the fraction of steps within 1 % of the input's range
   from a bound (an I-CBF with ``gamma dt < 1`` approaches a bound
   geometrically and may never come within 1e-9 of it);
@@ -35,13 +36,31 @@ error ``e = r - y`` of the tracked outputs and ``|e|`` its Euclidean norm
 * the controller status counts (:data:`flatnr.control.laws.STATUS`, and -1 where the
   plant integration failed) and the integrator used.
 
-Verdict: ``diverged`` when the plant integration failed, any value is
-non-finite, the error grows (``final_peak > 10 early_peak`` and above the
-band), or the loop is outside the operating region over the whole final
-window (the tracked outputs may be fine while the internal dynamics are not:
-a cart-pole whose pole has fallen and spins while the cart tracks);
-``converged`` when the error settles no later than the start of the final
-window (``final_peak <= band``); ``bounded`` otherwise.
+Verdict, the first that applies (:data:`VERDICTS`, exit code in brackets):
+
+* ``diverged`` [1] when the plant integration failed, any value is
+  non-finite, the error grows (``final_peak > 10 early_peak`` and above the
+  band), or the loop is outside the operating region over the whole final
+  window (the tracked outputs may be fine while the internal dynamics are not:
+  a cart-pole whose pole has fallen and spins while the cart tracks);
+* ``left_region`` [1] when any sample ``(x_k, u_k)`` is outside the operating
+  region: the run left the states the model (and the analysis) is valid for,
+  whatever the error did;
+* ``exceeds_bounds`` [1] when the controller commanded an input beyond its
+  bounds (by more than 1e-9) at any step: a law without I-CBF does not clip,
+  and the plant received an input its actuators cannot give;
+* ``converged`` [0] when the error settles no later than the start of the final
+  window (``final_peak <= band``); ``bounded`` [0] otherwise.
+
+The reason of a ``converged`` or ``bounded`` verdict states the saturation time
+of every input that sat at a bound.
+
+The default analytic reference is sized from the region
+(:func:`flatnr.reference.references.fitted_reference`): a tracked output that is a
+state with declared bounds gets at most half the room between its initial value
+and each bound.  Resource caps (:func:`flatnr.sim.simulate.check_run_size`, the
+predictor cap :data:`flatnr.core.loader.MAX_PREDICTOR_WORK`) are checked before the
+law is built; a CSV table must start at ``t <= 0`` (the run starts at 0).
 """
 from __future__ import annotations
 
@@ -56,14 +75,17 @@ import numpy as np
 from flatnr.core.errors import FlatnrError
 from flatnr.control.laws import STATUS, Law
 from flatnr.control.registry import build_law
-from flatnr.reference.references import Reference, make_reference
+from flatnr.core.loader import predictor_problem
+from flatnr.reference.references import KINDS, Reference, Tabulated, fitted_reference, make_reference
 from flatnr.core.region import region_test
 from flatnr.core.plant import find_equilibrium, reference_start
-from flatnr.sim.simulate import Simulation, simulate
+from flatnr.sim.simulate import Simulation, check_run_size, simulate
 
-__all__ = ["DEFAULT_DURATION", "VERDICTS", "InputStats", "Verification", "verify"]
+__all__ = ["DEFAULT_DURATION", "EXIT_CODES", "VERDICTS", "InputStats", "Verification", "verify"]
 
-VERDICTS = ("converged", "bounded", "diverged")
+VERDICTS = ("converged", "bounded", "exceeds_bounds", "left_region", "diverged")
+#: the exit code of ``flatnr verify`` for each verdict
+EXIT_CODES = {"converged": 0, "bounded": 0, "exceeds_bounds": 1, "left_region": 1, "diverged": 1}
 DEFAULT_DURATION = 20.0
 BAND_FRACTION, BAND_FLOOR = 0.02, 1e-3
 WINDOW_FRACTION = 0.1
@@ -105,11 +127,12 @@ class InputStats:
     beyond: float          # fraction of steps outside [min, max] by more than 1e-9
     near: float            # fraction of steps within 1 % of the range from a (finite) bound
     max_abs: float
+    saturation_time: float = 0.0   # seconds with u at or beyond a bound (at_min + at_max, times the duration)
 
     def to_dict(self) -> dict:
         return _clean({"name": self.name, "min": self.min, "max": self.max, "at_min": self.at_min,
                        "at_max": self.at_max, "beyond": self.beyond, "near": self.near,
-                       "max_abs": self.max_abs})
+                       "max_abs": self.max_abs, "saturation_time": self.saturation_time})
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,11 +172,12 @@ class Verification:
     reason: str
     elapsed: float = 0.0      # wall time of verify() [s]; not part of to_dict (not reproducible)
     shaped: bool = False      # the controller tracked the flat-shaped target (flatnr.control.shaping), lead dt/2
+    reference_scale: float = 1.0   # < 1: the analytic reference was scaled down to stay inside the region
 
     @property
     def exit_code(self) -> int:
-        """0 for converged or bounded, 1 for diverged."""
-        return 1 if self.verdict == "diverged" else 0
+        """0 for converged or bounded, 1 for exceeds_bounds, left_region and diverged (:data:`EXIT_CODES`)."""
+        return EXIT_CODES.get(self.verdict, 1)
 
     @property
     def max_abs_input(self) -> dict:
@@ -165,7 +189,8 @@ class Verification:
             "model": self.model, "law": self.law, "icbf_gamma": self.icbf_gamma,
             "law_description": self.law_description,
             "reference": {"kind": self.reference.kind, "description": self.reference.describe(),
-                          "names": list(self.reference.names), "parameters": self.reference.parameters()},
+                          "names": list(self.reference.names), "parameters": self.reference.parameters(),
+                          "scale": self.reference_scale},
             "duration": self.duration, "dt": self.dt, "horizon": self.horizon, "alpha": list(self.alpha),
             "x0": dict(zip(self.state_names, self.x0)), "u0": dict(zip(self.input_names, self.u0)),
             "shaped": self.shaped,
@@ -203,7 +228,9 @@ class Verification:
                   f"T = {self.horizon:g} s, alpha = {alphas}"),
                  f"reference: {self.reference.describe()}"
                  + ("; the controller tracks its flat-shaped target (one Newton step per sample)" if self.shaped
-                    else ""),
+                    else "")
+                 + (f"; scaled to {100 * self.reference_scale:.3g} % to stay inside the operating region"
+                    if self.reference_scale < 1 else ""),
                  f"plant: {self.integrator}",
                  f"verdict: {self.verdict.upper()} -- {self.reason}", ""]
         w = max([len(n) for n in self.output_names + self.input_names] + [7])
@@ -272,7 +299,8 @@ def _metrics(sim: Simulation, alpha, horizon: float, umin, umax, input_names, re
         near = np.sum((u <= lo + NEAR_FRACTION * span) | (u >= hi - NEAR_FRACTION * span), axis=0) / steps
         max_abs = np.nanmax(np.abs(u), axis=0) if np.any(np.isfinite(u)) else np.full(u.shape[1], math.nan)
     stats = tuple(InputStats(n, float(lo[j]), float(hi[j]), float(at_min[j]), float(at_max[j]),
-                             float(beyond[j]), float(near[j]), float(max_abs[j])) for j, n in enumerate(input_names))
+                             float(beyond[j]), float(near[j]), float(max_abs[j]),
+                             float((at_min[j] + at_max[j]) * duration)) for j, n in enumerate(input_names))
     codes, counts = np.unique(sim.status, return_counts=True)
     inside = region(sim.x, np.vstack([u, u[-1:]]) if u.shape[0] else np.zeros((t.size, len(input_names))))
     out_idx = np.flatnonzero(~inside)
@@ -295,16 +323,30 @@ def _verdict(sim: Simulation, mt: dict) -> tuple[str, str]:
         return "diverged", f"non-finite outputs or inputs{when}"
     early, final, band = mt["early"], mt["final"], mt["band"]
     if final > band and final > GROWTH * early:
-        return "diverged", (f"the error grows: peak {final:.3g} in the last {mt['window']:.3g} s, "
-                            f"{final / early if early > 0 else math.inf:.3g} times the {early:.3g} after the "
-                            f"transient")
+        grown = (f"{final / early:.3g} times the {early:.3g} after the transient" if early > 0
+                 else "after none (0) in the window after the transient")
+        return "diverged", f"the error grows: peak {final:.3g} in the last {mt['window']:.3g} s, {grown}"
     if mt["outside_final"]:
         return "diverged", (f"the loop leaves the operating region at t = {mt['region_exit']:.4g} s and is outside "
                             f"it over the whole last {mt['window']:.3g} s (internal dynamics)")
+    if mt["region_exit"] is not None:
+        return "left_region", (f"the loop leaves the operating region at t = {mt['region_exit']:.4g} s "
+                               f"({100 * mt['outside']:.3g} % of the samples outside it): the run is outside the "
+                               "states the model and its analysis are valid for")
+    over = [s for s in mt["inputs"] if s.beyond > 0]
+    if over:
+        worst = max(over, key=lambda s: s.beyond)
+        names = ", ".join(s.name for s in over)
+        return "exceeds_bounds", (f"the controller commands {names} beyond {'its' if len(over) == 1 else 'their'} "
+                                  f"bounds ({worst.name} in {100 * worst.beyond:.3g} % of the steps, [{worst.min:g}, "
+                                  f"{worst.max:g}]): the law does not clip and the plant received inputs its "
+                                  "actuators cannot give (use [controller] icbf, a gentler reference or wider bounds)")
+    sat = [s for s in mt["inputs"] if s.saturation_time > 0]
+    note = ("; " + ", ".join(f"{s.name} at a bound for {s.saturation_time:.3g} s" for s in sat)) if sat else ""
     if final <= band:
-        return "converged", f"the error stays within the band {band:.3g} from t = {mt['settling']:.3g} s"
+        return "converged", f"the error stays within the band {band:.3g} from t = {mt['settling']:.3g} s{note}"
     return "bounded", (f"the error stays bounded (peak {mt['peak_after']:.3g} after the transient) "
-                       f"but ends outside the band {band:.3g}")
+                       f"but ends outside the band {band:.3g}{note}")
 
 
 # ----------------------------------------------------------------------------
@@ -342,7 +384,13 @@ def _region(model):
 def _start(model):
     """An equilibrium in the region if there is one (a hovering quadrotor), else the reference
     point of :func:`flatnr.core.plant.reference_start` (a unicycle rolling straight)."""
-    eq = find_equilibrium(model)
+    try:
+        eq = find_equilibrium(model)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        raise FlatnrError(f"{model.source}: dynamics: the search for an equilibrium in the operating region failed "
+                          f"({' '.join(str(exc).split())[:160]}): the dynamics or their derivatives are not finite "
+                          "somewhere in the region (a division by zero, atan2(0, 0)); restrict [assumptions] region "
+                          "or give x0 and u0") from None
     if eq is not None:
         return eq
     try:
@@ -409,17 +457,26 @@ def verify(model, law: Law | str | None = None, reference: Reference | str = "ci
         a non-positive duration, alpha, horizon or dt, or a wrong-sized ``x0``/``u0``.
     """
     start = time.perf_counter()
+    for name, v in (("alpha", alpha), ("horizon", horizon), ("dt", dt)):
+        _positive(name, v)
+    if duration is not None and not (isinstance(duration, (int, float, np.number)) and not isinstance(duration, bool)
+                                     and math.isfinite(duration) and duration > 0):
+        raise FlatnrError(f"duration must be a positive number of seconds, not {duration!r}")
+    # the caps, before any work (the law's derivation, the equilibrium search, the run)
+    dt_guess = float(model.controller.dt if dt is None else dt)
+    where = f"{model.source}: controller.dt / --dt / --duration: the run"
+    check_run_size(DEFAULT_DURATION if duration is None else duration, dt_guess, model.n, model.m, what=where)
+    kind_guess = law.kind if isinstance(law, Law) else (law or model.controller.law)
+    if not isinstance(law, Law):
+        problem = predictor_problem(model, kind_guess)
+        if problem is not None:
+            raise problem
     if x0 is None or u0 is None:
         xs, us = _start(model)
         x0 = xs if x0 is None else x0
         u0 = us if u0 is None else u0
     x0 = _point("x0", x0, model.state_names)
     u0 = _point("u0", u0, model.input_names)
-    for name, v in (("alpha", alpha), ("horizon", horizon), ("dt", dt)):
-        _positive(name, v)
-    if duration is not None and not (isinstance(duration, (int, float, np.number)) and not isinstance(duration, bool)
-                                     and math.isfinite(duration) and duration > 0):
-        raise FlatnrError(f"duration must be a positive number of seconds, not {duration!r}")
     if shape:
         kind = law.kind if isinstance(law, Law) else (law or model.controller.law)
         if kind != "predictor":
@@ -429,13 +486,24 @@ def verify(model, law: Law | str | None = None, reference: Reference | str = "ci
             raise FlatnrError("shaping sets alpha = 1/dt (one Newton step per sample): leave out --alpha")
     if not isinstance(law, Law):
         law = _law(model, law, transform, x0, u0, horizon)
-    ref = reference if isinstance(reference, Reference) else make_reference(reference, model, law, x0, u0)
-    if tuple(ref.names) != tuple(law.output_names):
-        raise FlatnrError(f"the reference is for the outputs {', '.join(ref.names)}, the {law.kind} law tracks "
-                          f"{', '.join(law.output_names)}")
     d = law.defaults
     dt_v = float(d["dt"] if dt is None else dt)
     T = float(d["T"] if horizon is None else horizon)
+    scale = 1.0
+    if isinstance(reference, Reference):
+        ref = reference
+    elif isinstance(reference, str) and reference in KINDS:
+        ref, scale = fitted_reference(reference, model, law, x0, u0,
+                                      DEFAULT_DURATION if duration is None else float(duration), T)
+    else:
+        ref = make_reference(reference, model, law, x0, u0)
+    if tuple(ref.names) != tuple(law.output_names):
+        raise FlatnrError(f"the reference is for the outputs {', '.join(ref.names)}, the {law.kind} law tracks "
+                          f"{', '.join(law.output_names)}")
+    if isinstance(ref, Tabulated) and ref.times[0] > 0:
+        raise FlatnrError(f"{ref.source}: column 't': the table starts at t = {ref.times[0]:g} s, but the run starts at "
+                          "t = 0 (before its first row the table would hold its first value): shift the times so "
+                          "that the first row is at t = 0")
     if alpha is not None and np.asarray(alpha).size not in (1, d["alpha"].size):
         raise FlatnrError(f"alpha needs 1 or {d['alpha'].size} values (one per tracked output), "
                           f"not {np.asarray(alpha).size}")
@@ -447,6 +515,7 @@ def verify(model, law: Law | str | None = None, reference: Reference | str = "ci
     duration = float(duration)
     if duration < dt_v:
         raise FlatnrError(f"duration {duration:g} s is shorter than one controller step dt = {dt_v:g} s")
+    check_run_size(duration, dt_v, model.n, model.m, law.nz, int(law.step.size1_in(2)), what=where)
     target = None
     if shape:
         from flatnr.flat.derive import derive_transform
@@ -467,4 +536,5 @@ def verify(model, law: Law | str | None = None, reference: Reference | str = "ci
         peak_error_after_transient=mt["peak_after"], early_peak=mt["early"], final_peak=mt["final"],
         window=mt["window"], inputs=mt["inputs"], region_exit=mt["region_exit"],
         outside_region=mt["outside"], status_counts=mt["status"], integrator=sim.integrator,
-        verdict=verdict, reason=reason, elapsed=time.perf_counter() - start, shaped=bool(shape))
+        verdict=verdict, reason=reason, elapsed=time.perf_counter() - start, shaped=bool(shape),
+        reference_scale=float(scale))
