@@ -13,6 +13,7 @@
 """
 from __future__ import annotations
 
+import pickle
 import time
 from dataclasses import replace
 from typing import Sequence
@@ -105,7 +106,10 @@ def derive_transform(model: Model, timeout: float | None = 60.0, seed: int = 0,
         hit = disk_cache.load(key)
         if isinstance(hit, FlatTransform):
             return replace(hit, model=model if hit.model == model else hit.model, from_cache=True)
-    result = _derive(model, timeout, seed, certify, numeric_points)
+    # a pickle round trip re-evaluates sympy's expressions (e.g. -(a + b)/2 comes back distributed), so a fresh
+    # result is given in the form a cached one has: the output (proofs, codegen) never depends on whether the
+    # derivation came from the cache
+    result = pickle.loads(pickle.dumps(_derive(model, timeout, seed, certify, numeric_points)))
     if key is not None:
         disk_cache.store(key, result)
     return result
