@@ -671,3 +671,15 @@ def test_caps_on_command_line_values(capsys, args, code, fragment):
     assert got == code, err
     assert fragment in err and "Traceback" not in err
     assert elapsed < time_limit(TIME_LIMIT)
+
+
+@pytest.mark.parametrize("command", ["report", "verify"])
+def test_atan2_of_two_states_in_the_dynamics(capsys, tmp_path, command):
+    """atan2(w, p) is singular at the region's centre, where the equilibrium search starts: a traceback
+    ("array must not contain infs or NaNs") under report and verify."""
+    path = tmp_path / "atan2.toml"
+    path.write_text(DOUBLE_INTEGRATOR.read_text().replace('w = "a"', 'w = "a + atan2(w, p)"')
+                    .replace('law = "dnrc"', 'law = "predictor"'))
+    code, out, err, _ = run_in_process(capsys, [command, str(path)] + (["--duration", "5"] if command == "verify" else []))
+    assert code in (0, 1, 2), err
+    assert "Traceback" not in err and "internal error" not in err

@@ -262,7 +262,7 @@ def test_bounds_that_cannot_be_met_are_not_converged(tmp_path):
 
 def test_a_flat_law_free_loop_outside_the_region_is_not_converged():
     """verify --law predictor on the (not flat) ball and beam said CONVERGED with 80 % of the samples outside."""
-    v = verify(flatnr.load_model("models/ball_beam.toml"), law="predictor")
+    v = verify(flatnr.load_model("tests/bad_models/ball_beam_flat_law.toml"), law="predictor")
     assert v.verdict in ("left_region", "diverged") and v.exit_code == 1, v.format_text()
     assert v.region_exit is not None and v.verdict != "converged"
 
