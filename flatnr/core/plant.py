@@ -175,7 +175,12 @@ class Plant:
         """An ``(x, u)`` with ``f(x, u) = 0`` inside the operating region, or None.
 
         Least squares (scipy) from the region box's centre and random region
-        points; accepted when ``|f| < 1e-10`` and every region inequality holds.
+        points; accepted when ``|f| < 1e-10``, every region inequality holds and
+        f's Jacobian is finite there (the linearisation of every later analysis).
+        Starts where f or its Jacobian is not finite (the speed 0 of a drag
+        ``c*sqrt(v**2)*v``, whose Jacobian is 0/0 there) are moved to a nearby
+        point where both are; Jacobian entries that are not finite along the
+        iteration are replaced by central differences.
         """
         from scipy.optimize import least_squares
 
@@ -187,17 +192,55 @@ class Plant:
         lo = np.array([box[s].lo for s in syms])
         hi = np.array([box[s].hi for s in syms])
         inside = region_test(model)
+        pnom = self.p_nominal
+        rng = np.random.default_rng(seed + 1)
         starts = [(lo + hi) / 2]
         pts = sample_region(model, tries, np.random.default_rng(seed))
         starts += [np.array([pts[s][i] for s in syms]) for i in range(tries)]
-        pnom = self.p_nominal
+
+        def values(v):
+            with np.errstate(all="ignore"):
+                out = fun(v, pnom)
+            return np.array(out[0], dtype=float).ravel(), np.array(out[1], dtype=float)
+
+        def residual(v):
+            return values(v)[0]
+
+        def jacobian(v):
+            J = values(v)[1]
+            bad = ~np.isfinite(J)
+            if np.any(bad):
+                J = np.where(bad, _central_jacobian(residual, v), J)
+                J = np.where(np.isfinite(J), J, 0.0)
+            return J
+
         for s0 in starts:
-            res = least_squares(lambda v: np.array(fun(v, pnom)[0]).ravel(), s0,
-                                jac=lambda v: np.array(fun(v, pnom)[1]), xtol=1e-15, ftol=1e-15, gtol=1e-15)
-            if (np.linalg.norm(res.fun) < 1e-10 and inside(*res.x) and np.all(res.x >= lo - 1e-9)
-                    and np.all(res.x <= hi + 1e-9)):
-                v = np.where(np.abs(res.x) < 1e-12, 0.0, res.x)
-                return v[:model.n], v[model.n:]
+            s0 = _finite_start(values, s0, lo, hi, rng)
+            if s0 is None:
+                continue
+            with np.errstate(all="ignore"):
+                res = least_squares(residual, s0, jac=jacobian, xtol=1e-15, ftol=1e-15, gtol=1e-15)
+            if not (np.all(np.isfinite(res.fun)) and np.linalg.norm(res.fun) < 1e-10 and inside(*res.x)
+                    and np.all(res.x >= lo - 1e-9) and np.all(res.x <= hi + 1e-9)):
+                continue
+            v = np.where(np.abs(res.x) < 1e-12, 0.0, res.x)
+            fv, Jv = values(v)
+            if not (np.all(np.isfinite(fv)) and np.all(np.isfinite(Jv))):
+                # the solution sits on a non-smooth point (v = 0 of |v| v): keep the unrounded one when
+                # it is smooth, else move along the solution set to a smooth point nearby
+                fv, Jv = values(res.x)
+                v = res.x
+                if not (np.all(np.isfinite(fv)) and np.all(np.isfinite(Jv))):
+                    moved = _finite_start(values, res.x, lo, hi, rng)
+                    if moved is None:
+                        continue
+                    again = least_squares(residual, moved, jac=jacobian, xtol=1e-15, ftol=1e-15, gtol=1e-15)
+                    v = again.x
+                    fv, Jv = values(v)
+                    if not (np.all(np.isfinite(fv)) and np.all(np.isfinite(Jv)) and np.linalg.norm(fv) < 1e-10
+                            and inside(*v)):
+                        continue
+            return v[:model.n], v[model.n:]
         return None
 
     def straight_start(self):
@@ -217,6 +260,30 @@ class Plant:
                 return x0, u0
         raise ValueError(f"model '{model.name}': no operating point found for the local analysis "
                          "(the region's centre, with the inputs raised, violates the region)")
+
+
+def _finite_start(values, s0, lo, hi, rng, tries: int = 8):
+    """``s0``, or a point near it (inside the box) where f and its Jacobian are finite; None if none is found."""
+    f0, J0 = values(s0)
+    if np.all(np.isfinite(f0)) and np.all(np.isfinite(J0)):
+        return s0
+    width = np.maximum(hi - lo, 1e-6)
+    for k in range(tries):
+        trial = np.clip(s0 + rng.normal(0.0, 1e-3 * 4 ** k, s0.shape) * width, lo, hi)
+        f1, J1 = values(trial)
+        if np.all(np.isfinite(f1)) and np.all(np.isfinite(J1)):
+            return trial
+    return None
+
+
+def _central_jacobian(residual, v, h: float = 1e-7):
+    n = v.size
+    cols = []
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = h * max(1.0, abs(v[i]))
+        cols.append((residual(v + e) - residual(v - e)) / (2 * e[i]))
+    return np.array(cols).T
 
 
 @lru_cache(maxsize=128)
