@@ -16,13 +16,6 @@ from flatnr.artifacts.proofs import render, stale_proofs, write_proofs
 MODELS = ["models/unicycle.toml", "models/cart_pole.toml"]
 
 
-@pytest.mark.slow  # `flatnr proofs --check` in .ci/run checks every model the same way
-def test_regeneration_is_byte_identical(monkeypatch):
-    """Two derivations from scratch (the cache off: the other tests read the per-model files from it)."""
-    monkeypatch.setenv("FLATNR_NO_CACHE", "1")
-    assert render(MODELS) == render(MODELS)
-
-
 def test_the_cached_model_files_are_keyed_by_the_file(tmp_path, monkeypatch):
     """A proof page comes from the cache only for the same bytes of the same file name."""
     from flatnr.artifacts import proofs
@@ -198,3 +191,12 @@ def test_the_model_text_cannot_inject_markdown(tmp_path):
     for bad in ("<script", "<img", "](javascript", "[r]:", "\n.toml"):
         assert bad not in md.replace("`di'<img", "`di'"), bad
     assert json.loads(out["double_integrator.json"])["description"].endswith("$x$")    # the data keeps the text
+
+
+@pytest.mark.slow  # `flatnr proofs --check` in .ci/run checks every model the same way
+def test_regeneration_is_byte_identical(monkeypatch):
+    """A derivation from scratch (the cache off) equals the cached pages, which the tests above (or an
+    earlier run, in another process with another hash seed) derived: one derivation, not two."""
+    cached = render(MODELS)
+    monkeypatch.setenv("FLATNR_NO_CACHE", "1")
+    assert render(MODELS) == cached
