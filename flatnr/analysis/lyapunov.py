@@ -237,15 +237,14 @@ def tracking_bound(law: Law, sim, reference_rate, alpha=None, horizon: float | N
     f_fun = plant_of(model).f_function
     t, x, u, y, ref = sim.t, sim.x, sim.u, sim.y, sim.ref
     steps = len(t) - 1                                # u[k] acts on [t_k, t_k+1); the last row has no input
-    inside = region_test(model)
+    held = u[np.minimum(np.arange(len(t)), steps - 1)]           # the input acting at each sample time
+    good = np.all(np.isfinite(x), axis=1) & region_test(model)(*x.T, *held.T)   # one vectorised test
+    bad_before = np.concatenate([[0], np.cumsum(~good)])          # bad_before[i]: bad samples in [0, i)
     half = range(steps // 2, steps)
     used, excluded = [], 0
     for k in half:
         j = np.searchsorted(t, t[k] + T - 1e-12)
-        if j >= len(t) or not np.all(np.isfinite(x[k:j + 1])):
-            excluded += 1
-            continue
-        if not all(inside(*x[i], *u[min(i, steps - 1)]) for i in range(k, j + 1)):
+        if j >= len(t) or bad_before[j + 1] > bad_before[k]:      # a sample in [k, j] not finite or outside
             excluded += 1
             continue
         used.append(k)

@@ -164,6 +164,10 @@ def _equilibrate(J: np.ndarray, sweeps: int = 3) -> np.ndarray:
 #: decimal digits of the high-precision rank test, and its relative zero threshold
 EXACT_DIGITS = 120
 EXACT_TOL = mpmath.mpf(10) ** -60
+#: operations a derivative of the flag may have in the high-precision test: each order multiplies the size
+#: about tenfold (the dynamic bicycle's X: 3,550, 28,146 and 259,257 operations at orders 5, 6 and 7), and
+#: differentiating and evaluating rows beyond this size does not finish within the test's time limit
+EXACT_OPS = 20_000
 
 
 def exact_rank(model: Model, outputs: Sequence[Output], orders: Sequence[int], seed: int = 1):
@@ -173,7 +177,8 @@ def exact_rank(model: Model, outputs: Sequence[Output], orders: Sequence[int], s
     first dependent row or None) -- for the cases where floating point cannot decide (entries
     of 1 and 1e60 in one row).  The flag is built symbolically (sympy) and evaluated exactly where
     it is rational, at ``EXACT_DIGITS`` digits otherwise; rows and columns are equilibrated
-    before the elimination, so the threshold is relative to unit-size entries.
+    before the elimination, so the threshold is relative to unit-size entries.  None (undecided)
+    when an entry is not real and finite at the point, or a derivative exceeds ``EXACT_OPS``.
     """
     top = max(orders)
     dmap = derivative_map(model.x, model.dynamics, model.u, top)
@@ -182,6 +187,8 @@ def exact_rank(model: Model, outputs: Sequence[Output], orders: Sequence[int], s
         chain = [out.expr]
         for _ in range(K):
             chain.append(total_derivative(chain[-1], dmap))
+            if sympy.count_ops(chain[-1]) > EXACT_OPS:
+                return None     # beyond the size bound: undecided, as when the time limit expires
         rows += chain
     cols = list(model.x) + [jet(u, k) for k in range(max(top, 1)) for u in model.u]
     rng = np.random.default_rng(seed + 101)
@@ -365,9 +372,9 @@ def _undecided(rank: int, rows: int, steps) -> Structure:
     return Structure(False, None, None,
                      f"undecided: the flag Jacobian's floating-point rank ({rank} of {rows} rows) is ill-conditioned "
                      "(entries of very different sizes, or no clear gap between its singular values) and the "
-                     f"high-precision rank test did not finish within {2 * SAFETY_SECONDS:g} s (or the flag is not "
-                     "real at its test point); flatness is neither "
-                     "confirmed nor refuted", tuple(steps), undecided=True)
+                     f"high-precision rank test did not finish within {2 * SAFETY_SECONDS:g} s (or a derivative of "
+                     f"the flag exceeds {EXACT_OPS:,} operations, or the flag is not real at its test point); "
+                     "flatness is neither confirmed nor refuted", tuple(steps), undecided=True)
 
 
 def _lower(run, orders: list[int], targets) -> list[int]:

@@ -6,8 +6,9 @@ controller's own predictor: classical RK4 on a fine grid whose local error is
 controlled by step doubling (below 1e-10 relative per controller step), or
 CasADi's CVODES (rtol 1e-10, atol 1e-12) when that does not succeed.  One controller step plus one
 plant interval is the loop's step (:class:`flatnr.sim.loop.SampledLoop`: noise, one-step delay and
-actuator limits as documented there) and ``mapaccum`` runs the whole horizon in one call, so a
-simulation costs one compiled loop instead of a Python loop of small calls.
+actuator limits as documented there) and ``mapaccum`` runs it 2,000 steps per call, so a
+simulation costs a few compiled loops instead of a Python loop of small calls, and a time limit
+is honoured between them.
 """
 from __future__ import annotations
 
@@ -187,6 +188,36 @@ def _loop(law: Law, dt: float, steps: int, substeps: int = 0, plant_model=None) 
     return _one_step(law, dt, substeps, plant_model).mapaccum("cl", steps, [0], [0])
 
 
+#: controller steps per CasADi call. A time limit (flatnr.core.timeout) fires only between calls into
+#: CasADi, never inside one, so a run is evaluated in chunks of this many steps: a 400,000-step run with
+#: --timeout 0.5 stopped after 8-16 s as one call. The numbers are those of one call (the same step
+#: function, in the same order); 2,000 steps of the costliest bundled loop take about 0.1 s.
+CHUNK_STEPS = 2000
+
+
+def _accumulate(law: Law, dt: float, s0, args: tuple, substeps: int, plant_model):
+    """(states, outs) of the loop over every step of ``args`` (references and noise one column per
+    step, the other arguments constant), :data:`CHUNK_STEPS` steps per call."""
+    refs, noise, *const = args
+    steps = refs.shape[1]
+    states, outs, s = [], [], s0
+    for a in range(0, steps, CHUNK_STEPS):
+        b = min(a + CHUNK_STEPS, steps)
+        st, out = (np.array(v) for v in _loop(law, dt, b - a, substeps, plant_model)(s, refs[:, a:b], noise[:, a:b],
+                                                                                        *const))
+        states.append(st)
+        outs.append(out)
+        s = st[:, -1]
+    return np.hstack(states), np.hstack(outs)
+
+
+def _plant_ends(model, dt: float, substeps: int, X, U, pp) -> np.ndarray:
+    """The plant integrated over every interval from X with U held, :data:`CHUNK_STEPS` per call."""
+    count = X.shape[1]
+    return np.hstack([np.array(_plant_map(model, dt, substeps, min(CHUNK_STEPS, count - a))(
+        X[:, a:a + CHUNK_STEPS], U[:, a:a + CHUNK_STEPS], pp)) for a in range(0, count, CHUNK_STEPS)])
+
+
 def _run_checked(law: Law, dt: float, s0, args: tuple, rtol: float, plant_model=None):
     """RK4 on a fine grid with local error control by step doubling.
 
@@ -211,7 +242,7 @@ def _run_checked(law: Law, dt: float, s0, args: tuple, rtol: float, plant_model=
     pp = args[3]
     n = 4
     while n <= MAX_SUBSTEPS:
-        states, outs = (np.array(v) for v in _loop(law, dt, steps, n, plant_model)(s0, *args))
+        states, outs = _accumulate(law, dt, s0, args, n, plant_model)
         X = np.hstack([s0[:nx, None], states[:nx, :-1]])          # start of every interval
         U = outs[m + 1:, :]                                          # the input the plant received
         ok = bounded(states[:nx], axis=0)
@@ -219,8 +250,8 @@ def _run_checked(law: Law, dt: float, s0, args: tuple, rtol: float, plant_model=
         if cut == 0:
             err = 0.0
         else:
-            half = np.array(_plant_map(model, dt, n // 2, cut)(X[:, :cut], U[:, :cut], pp))
-            full = np.array(_plant_map(model, dt, n, cut)(X[:, :cut], U[:, :cut], pp))
+            half = _plant_ends(model, dt, n // 2, X[:, :cut], U[:, :cut], pp)
+            full = _plant_ends(model, dt, n, X[:, :cut], U[:, :cut], pp)
             with np.errstate(invalid="ignore", over="ignore"):
                 err = float(np.nanmax(np.abs(half - full) / (1.0 + np.abs(full))))
         if err <= rtol:
@@ -244,8 +275,7 @@ def _run(law: Law, dt: float, s0, args: tuple, plant_model=None):
     steps = refs.shape[1]
     try:
         with _quiet():
-            states, outs = _loop(law, dt, steps, 0, plant_model)(s0, *args)
-        return np.array(states), np.array(outs)
+            return _accumulate(law, dt, s0, args, 0, plant_model)
     except RuntimeError:
         pass
     one = _one_step(law, dt, 0, plant_model)

@@ -8,7 +8,7 @@ dt (:mod:`flatnr.sim.simulate`, or :mod:`flatnr.sim.closed_loop` for baselines w
 Python); a row is one configuration with at least ``rmse``, ``peak_error`` and
 ``compute_us_median`` (the controller's update time, measured on the generated
 controller module where there is one -- see :func:`flatnr.studies.common.step_time_us`).
-``quick`` runs a reduced set (CI runs them; each under a minute).
+``quick`` runs a reduced set (the test suite runs them; 5-35 s each on a 2-core machine).
 """
 from __future__ import annotations
 
