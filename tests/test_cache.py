@@ -98,22 +98,28 @@ def test_concurrent_writers_leave_one_valid_entry(cache_dir):
 
 
 @pytest.mark.slow
-def test_cli_check_answers_from_the_cache_and_no_cache_bypasses_it(cache_dir):
-    run = [sys.executable, "-m", "flatnr.cli"]
-    env = {**os.environ}
-    first = subprocess.run(run + ["check", UNICYCLE], capture_output=True, text=True, env=env)
-    second = subprocess.run(run + ["check", UNICYCLE], capture_output=True, text=True, env=env)
-    assert first.returncode == second.returncode == 0
-    assert first.stdout == second.stdout
+def test_cli_check_answers_from_the_cache_and_no_cache_bypasses_it(cache_dir, capsys):
+    """In-process (flatnr.cli.main): the cache is the folder, not the process; test_concurrent_writers_leave_one_
+    valid_entry has separate processes sharing it, and the CLI's exit status in a real process is
+    tests/test_cli_errors.py's."""
+    from flatnr.cli import main
+
+    def check(*argv):
+        code = main(list(argv))
+        return code, capsys.readouterr().out
+
+    first, second = check("check", UNICYCLE), check("check", UNICYCLE)
+    assert first[0] == second[0] == 0
+    assert first[1] == second[1]
     before = set(_entries(cache_dir))
-    fresh = subprocess.run(run + ["--no-cache", "check", UNICYCLE], capture_output=True, text=True, env=env)
-    assert fresh.returncode == 0 and "from the cache" not in fresh.stdout
+    fresh = check("--no-cache", "check", UNICYCLE)
+    assert fresh[0] == 0 and "from the cache" not in fresh[1]
     assert set(_entries(cache_dir)) == before
     # the cached answer never hides an edited model file: the key is the file's content
     edited = cache_dir.parent / "edited.toml"
     edited.write_text(pathlib.Path(UNICYCLE).read_text().replace('px = "x"', 'px = "x + y"'))
-    other = subprocess.run(run + ["check", str(edited)], capture_output=True, text=True, env=env)
-    assert other.stdout != first.stdout
+    other = check("check", str(edited))
+    assert other[1] != first[1]
 
 
 def test_code_digest_covers_the_derivation_modules():

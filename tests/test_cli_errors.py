@@ -6,9 +6,11 @@ that reads a model refuses the file at load time, exit 2) or a table
 ``{ message = "...", exit = 2, command = ["report", ...] }`` (only the listed commands are
 checked: a cap or a problem that only their work meets; without ``command`` every command).
 The generated files come from tests/make_bad_models.py.  Load-time validation fails before
-any flatness derivation starts, so each of those runs takes milliseconds.  Below: the
-file-system cases (FIFO, folder, /proc, read-only and missing folders) for the model, the
-CSV reference, --out and --plot, the exit codes 3 and 4, the command-line caps and --timeout.
+any flatness derivation starts, so each of those runs takes milliseconds.  Below: the options,
+the exit codes 3 and 4, the command-line caps and --timeout, and model files the hostile campaign
+found.  Every case runs in-process through ``flatnr.cli.main``; a few run once more as a separate
+process (the exit status a shell sees, no traceback on a real stderr).  The file-system cases
+(FIFOs, folders, /proc, read-only and missing folders) are in tests/test_cli_errors_files.py.
 """
 from __future__ import annotations
 
@@ -26,15 +28,9 @@ from pathlib import Path
 import pytest
 
 import flatnr
-from flatnr.cli import main
+from cli_run import BAD, DOUBLE_INTEGRATOR, REPO, TESTS, TIME_LIMIT, UNICYCLE, run_in_process
 
-TESTS = Path(__file__).resolve().parent
-REPO = TESTS.parent
-BAD = TESTS / "bad_models"
 EXPECTED_RAW = tomllib.loads((BAD / "EXPECTED.toml").read_text(encoding="utf-8"))
-UNICYCLE = REPO / "models" / "unicycle.toml"
-DOUBLE_INTEGRATOR = REPO / "models" / "double_integrator.toml"
-TIME_LIMIT = 2.0
 #: the commands that read a model file
 MODEL_COMMANDS = ("check", "report", "codegen", "verify", "sweep", "robustness")
 
@@ -53,9 +49,11 @@ EXPECTED = {name: entry[0] for name, entry in ENTRIES.items()}
 
 # Files that expose loader bugs: the CLI crashes with a Python traceback instead of exit 2.
 KNOWN_BUGS: dict[str, str] = {}  # file name -> reason, for loader bugs not fixed yet
-# A handful also run as a separate process through `python -m flatnr.cli`.
-SUBPROCESS_FILES = ["attribute_access.toml", "huge_power.toml", "non_utf8.toml", "deep_toml_nesting.toml",
-                    "hex_parameter.toml", "product_underflow.toml"]
+# Three also run as a separate process through `python -m flatnr.cli` (about 1.5 s each: an interpreter
+# start and the sympy import): a refusal's exit status 2 as a shell sees it, a message with bytes that are not
+# UTF-8 written to a real stderr, and a deep TOML nesting under a fresh interpreter's recursion limit.  The
+# other files' refusals take the same path to the exit status; they are checked in-process only.
+SUBPROCESS_FILES = ["attribute_access.toml", "non_utf8.toml", "deep_toml_nesting.toml"]
 
 
 def bad_files() -> list[str]:
@@ -65,28 +63,6 @@ def bad_files() -> list[str]:
 def marked(names):
     return [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=KNOWN_BUGS[n])) if n in KNOWN_BUGS
             else n for n in names]
-
-
-def run_in_process(capsys, argv):
-    """Run ``flatnr.cli.main(argv)``; return (exit code, stdout, stderr, seconds).
-
-    An exception escaping ``main`` is what a user would see as a traceback; it is
-    reported as a short test failure (pytest would spend many seconds formatting
-    the traceback of a RecursionError).
-    """
-    escaped = None
-    start = time.perf_counter()
-    try:
-        code = main(argv)
-    except SystemExit as exc:  # argparse exits for --help, --version and usage errors
-        code = exc.code
-    except Exception as exc:  # noqa: BLE001 - any escape is the failure under test
-        escaped = f"{type(exc).__name__}: {str(exc)[:200]}"
-    elapsed = time.perf_counter() - start
-    out, err = capsys.readouterr()
-    if escaped is not None:
-        pytest.fail(f"main({argv!r}) raised {escaped} (the CLI would print a traceback)", pytrace=False)
-    return code, out, err, elapsed
 
 
 def _spawn(args):
@@ -102,19 +78,17 @@ _PROCESS_RUNS: dict[tuple[str, ...], tuple] = {}
 
 
 def _process_cases(tmp: Path) -> list[tuple[str, ...]]:
+    """One process per concern: exit 2 (the bad models), 0 (--version), 2 without blocking on a FIFO, 3 (the
+    environment); the other spellings of each (a missing file, a bad --timeout, a FIFO as --out or --reference)
+    take the same path to the exit status and are checked in-process, here and in test_cli_errors_files.py."""
     return ([("check", str(BAD / name)) for name in SUBPROCESS_FILES]
-            + [("check", str(tmp / "nope.toml")), ("--version",),
-               ("check", "models/unicycle.toml", "--timeout", "-1"),
-               ("check", str(tmp / "fifo.toml")),
-               ("report", str(DOUBLE_INTEGRATOR), "--out", str(tmp / "fifo.toml")),
-               ("verify", str(DOUBLE_INTEGRATOR), "--reference", str(tmp / "fifo.csv")),
+            + [("--version",), ("check", str(tmp / "fifo.toml")),
                ("verify", str(DOUBLE_INTEGRATOR), "--plot", str(tmp / "missing" / "v.png"))])
 
 
 def _make_fifos(tmp: Path) -> None:
-    for name in ("fifo.toml", "fifo.csv"):
-        if not (tmp / name).exists():
-            os.mkfifo(tmp / name)
+    if not (tmp / "fifo.toml").exists():
+        os.mkfifo(tmp / "fifo.toml")
 
 
 @pytest.fixture(scope="module")
@@ -215,40 +189,6 @@ def test_several_problems_one_per_line(capsys, tmp_path):
     assert all(line.startswith(f"{path}: ") for line in lines[1:])
 
 
-# ------------------------------------------------------------------ file-level errors
-
-def test_missing_file(capsys, tmp_path):
-    path = str(tmp_path / "nope.toml")
-    code, out, err, _ = run_in_process(capsys, ["check", path])
-    assert (code, out) == (2, "")
-    assert path in err and "no such file" in err
-    assert "Traceback" not in err
-
-
-def test_directory(capsys, tmp_path):
-    code, out, err, _ = run_in_process(capsys, ["check", str(tmp_path)])
-    assert (code, out) == (2, "")
-    assert str(tmp_path) in err and "is a directory" in err
-
-
-def test_file_over_one_megabyte(capsys, tmp_path):
-    path = tmp_path / "big.toml"
-    path.write_text("# " + "x" * 1_000_001 + "\n", encoding="utf-8")
-    code, out, err, elapsed = run_in_process(capsys, ["check", str(path)])
-    assert (code, out) == (2, "")
-    assert str(path) in err and "limited to 1000000 bytes" in err
-    assert elapsed < time_limit(TIME_LIMIT)
-
-
-@pytest.mark.slow
-def test_missing_file_subprocess(process_tmp):
-    path = str(process_tmp / "nope.toml")
-    proc, _ = run_process(process_tmp, "check", path)
-    assert proc.returncode == 2
-    assert path in proc.stderr and "no such file" in proc.stderr
-    assert "Traceback" not in proc.stderr and proc.stdout == ""
-
-
 # ------------------------------------------------------------------ options and commands
 
 def test_version(capsys):
@@ -296,14 +236,6 @@ def test_bad_timeout_exits_2(capsys, value, fragment):
     assert "--timeout" in err and fragment in err
     assert "Traceback" not in err
     assert elapsed < time_limit(TIME_LIMIT)
-
-
-@pytest.mark.slow
-def test_bad_timeout_subprocess(process_tmp):
-    proc, _ = run_process(process_tmp, "check", "models/unicycle.toml", "--timeout", "-1")
-    assert proc.returncode == 2
-    assert "--timeout" in proc.stderr and "positive" in proc.stderr
-    assert "Traceback" not in proc.stderr
 
 
 def test_bad_format_exits_2(capsys):
@@ -357,199 +289,15 @@ def test_a_law_some_command_cannot_run_is_refused_at_load_time_by_every_command(
     assert "choose one of dnrc, snrc, predictor, predictor_ff" in err and "Traceback" not in err
 
 
-# ------------------------------------------------------------------ file-system cases
-
-def _di_args(command: str, out: Path) -> list[str]:
-    """A command on the double integrator whose work is quick, writing into ``out``."""
-    return {"check": ["check", str(DOUBLE_INTEGRATOR)],
-            "report": ["report", str(DOUBLE_INTEGRATOR)],
-            "verify": ["verify", str(DOUBLE_INTEGRATOR), "--duration", "1"],
-            "robustness": ["robustness", str(DOUBLE_INTEGRATOR), "--duration", "1"],
-            "codegen": ["codegen", str(DOUBLE_INTEGRATOR), "--target", "c", "--out", str(out / "gen")],
-            "sweep": ["sweep", str(DOUBLE_INTEGRATOR), "--alpha", "5:10:2", "--horizon", "0.2:0.3:2",
-                      "--duration", "1"]}[command]
-
-
-@pytest.mark.parametrize("command", MODEL_COMMANDS)
-def test_a_fifo_as_model_file_is_refused_without_blocking(capsys, tmp_path, command):
-    fifo = tmp_path / "model.toml"
-    os.mkfifo(fifo)
-    args = _di_args(command, tmp_path)
-    args[1] = str(fifo)
-    code, out, err, elapsed = run_in_process(capsys, args)
-    assert (code, out) == (2, ""), err
-    assert f"{fifo}: is a FIFO (named pipe), not a regular file" in err and "Traceback" not in err
-    assert elapsed < time_limit(TIME_LIMIT)
-
-
-@pytest.mark.parametrize("command", MODEL_COMMANDS)
-def test_a_folder_and_a_proc_path_as_model_file(capsys, tmp_path, command):
-    args = _di_args(command, tmp_path)
-    args[1] = str(tmp_path)
-    code, out, err, _ = run_in_process(capsys, args)
-    assert (code, out) == (2, "") and "is a directory, not a model file" in err, err
-    args[1] = "/proc/self/status"            # a regular file of /proc: read, and refused as TOML
-    code, out, err, _ = run_in_process(capsys, args)
-    assert (code, out) == (2, "") and "/proc/self/status: not valid TOML" in err, err
-    assert "Traceback" not in err
-
-
-def test_a_model_file_that_cannot_be_read_is_the_environment(capsys, tmp_path, monkeypatch):
-    from flatnr.core import loader
-    path = tmp_path / "m.toml"
-    path.write_text(DOUBLE_INTEGRATOR.read_text())
-
-    def denied(*a, **k):
-        raise PermissionError(errno.EACCES, "Permission denied", str(path))
-    monkeypatch.setattr(loader.os, "open", denied)
-    code, out, err, _ = run_in_process(capsys, ["check", str(path)])
-    assert (code, out) == (3, "") and f"{path}: cannot read the file: Permission denied" in err, err
-
-
-def test_a_utf8_byte_order_mark_is_accepted(capsys, tmp_path):
-    path = tmp_path / "bom.toml"
-    path.write_bytes(b"\xef\xbb\xbf" + DOUBLE_INTEGRATOR.read_bytes())
-    code, out, err, _ = run_in_process(capsys, ["check", str(path), "--points", "20"])
-    assert code == 0, err
-    assert "flat: yes" in out
-
-
-OUTPUTS = {  # command -> (arguments writing FILE, what the file must be called)
-    "report": lambda f: ["report", str(DOUBLE_INTEGRATOR), "--out", f],
-    "verify": lambda f: ["verify", str(DOUBLE_INTEGRATOR), "--duration", "1", "--plot", f],
-    "sweep-out": lambda f: _di_args("sweep", Path(f).parent) + ["--out", f],
-    "sweep-plot": lambda f: _di_args("sweep", Path(f).parent) + ["--plot", f],
-}
-SUFFIX = {"report": ".md", "verify": ".png", "sweep-out": ".csv", "sweep-plot": ".png"}
-
-
-def _never(*a, **k):
-    raise AssertionError("the command started its work before checking its output")
-
-
-@pytest.fixture
-def no_work(monkeypatch):
-    """Fail if a command reaches its simulation or analysis (the outputs are checked before)."""
-    import flatnr.analysis.report as report
-    import flatnr.analysis.sweep as sweep
-    import flatnr.sim.verify as verify
-    monkeypatch.setattr(report, "report_data", _never)
-    monkeypatch.setattr(verify, "verify", _never)
-    monkeypatch.setattr(sweep, "run_sweep", _never)
-
-
-@pytest.mark.parametrize("which", sorted(OUTPUTS))
-def test_an_output_that_is_a_folder_or_a_fifo_is_refused_before_the_work(capsys, tmp_path, which, no_work):
-    folder = tmp_path / ("dir" + SUFFIX[which])
-    folder.mkdir()
-    code, out, err, _ = run_in_process(capsys, OUTPUTS[which](str(folder)))
-    assert code == 2 and f"{folder}: is a folder; give a file name for the output" in err, err
-    assert "not generated by flatnr" not in err
-    fifo = tmp_path / ("fifo" + SUFFIX[which])
-    os.mkfifo(fifo)
-    code, out, err, elapsed = run_in_process(capsys, OUTPUTS[which](str(fifo)))
-    assert code == 2 and f"{fifo}: is a FIFO (named pipe), not a regular file" in err, err
-    assert elapsed < time_limit(TIME_LIMIT) and "Traceback" not in err
-
-
-@pytest.mark.parametrize("which", sorted(OUTPUTS))
-def test_a_missing_output_folder_is_the_environment_before_the_work(capsys, tmp_path, which, no_work):
-    target = tmp_path / "missing" / ("out" + SUFFIX[which])
-    code, out, err, elapsed = run_in_process(capsys, OUTPUTS[which](str(target)))
-    assert code == 3, err
-    assert f"{target}: the folder {target.parent} does not exist; create it first" in err
-    assert not target.parent.exists() and elapsed < time_limit(TIME_LIMIT)
-
-
-@pytest.mark.parametrize("which", sorted(OUTPUTS))
-def test_an_unwritable_output_folder_is_the_environment(capsys, tmp_path, which, no_work):
-    for folder in ("/proc/self", "/sys/kernel"):        # no file can be created there, even by root
-        if not os.path.isdir(folder):
-            continue
-        target = os.path.join(folder, "flatnr-out" + SUFFIX[which])
-        code, out, err, _ = run_in_process(capsys, OUTPUTS[which](target))
-        assert code == 3, err
-        assert f"{target}: cannot write in the folder {folder}: " in err and "Traceback" not in err
-
-
-@pytest.mark.parametrize("which", sorted(OUTPUTS))
-def test_a_read_only_folder_is_the_environment(capsys, tmp_path, monkeypatch, which, no_work):
-    import tempfile
-
-    def read_only(*a, **k):
-        raise OSError(errno.EROFS, "Read-only file system")
-    monkeypatch.setattr(tempfile, "mkstemp", read_only)
-    target = tmp_path / ("out" + SUFFIX[which])
-    code, out, err, _ = run_in_process(capsys, OUTPUTS[which](str(target)))
-    assert code == 3 and "Read-only file system" in err, err
-    assert list(tmp_path.iterdir()) == []
-
-
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a folder without write permission")
-def test_a_folder_without_write_permission_is_the_environment(capsys, tmp_path, no_work):
-    folder = tmp_path / "ro"
-    folder.mkdir()
-    folder.chmod(0o555)
-    try:
-        code, out, err, _ = run_in_process(capsys, OUTPUTS["report"](str(folder / "r.md")))
-    finally:
-        folder.chmod(0o755)
-    assert code == 3 and "Permission denied" in err, err
-
-
-@pytest.mark.parametrize("command", ["codegen", "proofs", "scenario"])
-def test_output_folders_are_checked_before_the_work(capsys, tmp_path, monkeypatch, command):
-    import flatnr.artifacts.codegen as codegen
-    import flatnr.artifacts.proofs as proofs
-    import flatnr.studies as studies
-    monkeypatch.setattr(codegen, "generate", _never)
-    monkeypatch.setattr(proofs, "write_proofs", _never)
-    monkeypatch.setattr(studies, "run_scenario", _never)
-    afile = tmp_path / "file"
-    afile.write_text("x")
-    base = {"codegen": ["codegen", str(DOUBLE_INTEGRATOR), "--target", "c", "--out"],
-            "proofs": ["proofs", "--models", str(REPO / "models"), "--out"],
-            "scenario": ["scenario", "run", "all", "--out"]}[command]
-    code, out, err, _ = run_in_process(capsys, base + [str(afile)])
-    assert code == 2 and f"{afile}: exists and is not a folder" in err, err
-    code, out, err, _ = run_in_process(capsys, base + ["/proc/self/flatnr"])
-    assert code == 3 and "cannot write in the folder /proc/self" in err, err
-
-
-def test_a_fifo_csv_reference_is_refused_without_blocking(capsys, tmp_path):
-    fifo = tmp_path / "ref.csv"
-    os.mkfifo(fifo)
-    code, out, err, elapsed = run_in_process(capsys, ["verify", str(DOUBLE_INTEGRATOR), "--reference", str(fifo)])
-    assert (code, out) == (2, "") and f"{fifo}: is a FIFO (named pipe), not a regular file" in err, err
-    assert elapsed < time_limit(TIME_LIMIT)
-    folder = tmp_path / "table.csv"
-    folder.mkdir()
-    code, out, err, _ = run_in_process(capsys, ["verify", str(DOUBLE_INTEGRATOR), "--reference", str(folder)])
-    assert code == 2 and f"{folder}: is a directory, not a reference table" in err, err
-    code, out, err, _ = run_in_process(capsys, ["verify", str(DOUBLE_INTEGRATOR), "--reference", "/proc/self/status"])
-    assert code == 2 and "/proc/self/status: line 1: missing column 't'" in err, err
-    code, out, err, _ = run_in_process(capsys, ["verify", str(DOUBLE_INTEGRATOR), "--reference", str(fifo) + "x"])
-    assert code == 2 and "unknown reference" in err and "Traceback" not in err
-
-
 @pytest.mark.slow
 def test_fifos_and_missing_folders_in_separate_processes(process_tmp):
     tmp = process_tmp
     for args, code, fragment in [(("check", str(tmp / "fifo.toml")), 2, "is a FIFO (named pipe)"),
-                                 (("report", str(DOUBLE_INTEGRATOR), "--out", str(tmp / "fifo.toml")), 2,
-                                  "is a FIFO (named pipe)"),
-                                 (("verify", str(DOUBLE_INTEGRATOR), "--reference", str(tmp / "fifo.csv")), 2,
-                                  "is a FIFO (named pipe)"),
                                  (("verify", str(DOUBLE_INTEGRATOR), "--plot", str(tmp / "missing" / "v.png")), 3,
                                   "does not exist; create it first")]:
         proc, _ = run_process(tmp, *args)
         assert proc.returncode == code, (args, proc.stderr[-2000:])
         assert fragment in proc.stderr and "Traceback" not in proc.stderr + proc.stdout
-
-
-def test_report_out_a_folder_says_so(capsys, tmp_path):
-    code, out, err, _ = run_in_process(capsys, ["report", str(DOUBLE_INTEGRATOR), "--out", str(tmp_path)])
-    assert code == 2 and f"{tmp_path}: is a folder; give a file name for the output" in err, err
 
 
 # ------------------------------------------------------------------ exit codes 3 and 4
@@ -643,11 +391,14 @@ def test_every_option_a_message_names_exists():
 
 @pytest.mark.slow
 def test_the_timeout_covers_the_simulation(capsys):
+    # 400 000 controller steps: 8-16 s on this 2-core machine as one CasADi call, which a time limit cannot
+    # interrupt; the loop runs 2,000 steps per call (flatnr.sim.simulate.CHUNK_STEPS), so the limit is
+    # honoured within one chunk (0.8 s for the whole command, imports included, idle)
     code, out, err, elapsed = run_in_process(capsys, ["verify", str(DOUBLE_INTEGRATOR), "--duration", "400",
                                                       "--dt", "0.001", "--timeout", "0.5"])
     assert code == 1 and out == "", err
     assert "flatnr verify: not finished within 0.5 s (raise --timeout to allow more time)" in err
-    assert elapsed < time_limit(TIME_LIMIT)
+    assert elapsed < 0.5 + time_limit(0.2)
 
 
 @pytest.mark.parametrize("args, code, fragment", [
@@ -768,16 +519,46 @@ def _mutated(model: str, old: str, new: str, tmp_path) -> str:
     ("hill_rendezvous", 'x = "vx"', 'x = "if_else(x < 0, vx, -(vx))"'),
     # Newton on a flag that is NaN where x < 0: lstsq's "SVD did not converge" (exit 4)
     ("car_trailer", 'x = "v*cos(theta0)"', 'x = "v*cos(theta0) + x**(1/3)"'),
-    # the exact rank test converted a complex value to an mpmath real: ValueError (exit 4)
-    ("dynamic_bicycle", None, None),
 ])
 def test_non_smooth_or_complex_dynamics_give_an_answer(capsys, tmp_path, model, old, new):
-    if old is None:                       # the first dynamics entry plus the square root of its state
-        text = (REPO / "models" / f"{model}.toml").read_text(encoding="utf-8")
-        line = text.split("[dynamics]\n", 1)[1].split("\n", 1)[0]
-        state, expr = line.split(" = ", 1)
-        old, new = line, f'{state} = "{expr.strip(chr(34))} + {state}**0.5"'
     path = _mutated(model, old, new, tmp_path)
     code, out, err, _ = run_in_process(capsys, ["--no-cache", "check", path, "--points", "50", "--timeout", "60"])
     assert code in (0, 1, 2), err
     assert "internal error" not in err and "Traceback" not in err
+
+
+#: the flag y = p, p' = w, w' = 1e12 sqrt(p) (v, a never reached): entries 1 and 1e12 at once, so the floating-point
+#: rank is ill-conditioned and the high-precision rank test runs, at a region point where p < 0 (sqrt(p) complex)
+COMPLEX_FLAG = """name = "complex_flag"
+[states]
+p = "position"
+w = "velocity"
+v = "other"
+[inputs]
+a = { description = "input", min = -5.0, max = 5.0 }
+[dynamics]
+p = "w"
+w = "1e12*p**0.5"
+v = "a"
+[flat_outputs]
+y = "p"
+[assumptions]
+region = ["abs(p) < 1", "abs(w) < 1", "abs(v) < 1"]
+[controller]
+law = "dnrc"
+horizon = 0.2
+alpha = 20.0
+dt = 0.01
+"""
+
+
+def test_a_complex_flag_at_the_high_precision_rank_point_is_undecided(capsys, tmp_path):
+    """The exact rank test converted a complex value to an mpmath real: ValueError, exit 4 (campaign class 6,
+    first met as models/dynamic_bicycle.toml with `X = "... + X**0.5"`, a 35 s check).  This three-state model
+    meets the same value within a second (the code before the fix gives exit 4 on it); the answer is
+    "undecided", not a crash."""
+    path = tmp_path / "complex_flag.toml"
+    path.write_text(COMPLEX_FLAG, encoding="utf-8")
+    code, out, err, _ = run_in_process(capsys, ["--no-cache", "check", str(path), "--points", "50", "--timeout", "60"])
+    assert code == 1 and "internal error" not in err and "Traceback" not in err, err
+    assert "flat: undecided" in out and "or the flag is not real at its test point" in out, out

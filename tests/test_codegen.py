@@ -76,23 +76,40 @@ def _gcc(args, cwd):
     assert proc.stderr == "", proc.stderr
 
 
+MAKE = shutil.which("make")
+
+
 @pytest.fixture(scope="session")
 def c_build(generated, tmp_path_factory):
-    """name -> objects of the C target compiled with the strict flags (no CasADi include path)."""
+    """name -> the C target compiled with the strict flags (no CasADi include path), once per session:
+    by its own Makefile (`make CC=gcc CFLAGS=<strict> all` in a copy of the tree), so the strict-compile,
+    symbol and linking tests and test_every_bundled_example_builds_with_make_and_runs share one build of
+    the same sources with the same flags (the quadrotor's 500 kB took about 20 s a build); with gcc
+    alone where make is missing."""
     done = {}
 
     def get(name):
         if name not in done:
             g = generated(name)
-            out = tmp_path_factory.mktemp(f"build-{name}")
-            objects = {}
+            out = tmp_path_factory.mktemp(f"build-{name}") / "c"
+            shutil.copytree(g.root / "c", out)
+            sources = (f"{name}_controller.c", f"{name}_casadi.c", f"{name}_plant_casadi.c", "main.c")
+            objects = {src: out / (src[:-2] + ".o") for src in sources}
             start = time.perf_counter()
-            for src in (f"{name}_controller.c", f"{name}_casadi.c", f"{name}_plant_casadi.c", "main.c"):
-                objects[src] = out / (src[:-2] + ".o")
-                _gcc([*STRICT, "-c", "-o", objects[src], g.root / "c" / src], out)
+            if MAKE is not None:
+                proc = subprocess.run([MAKE, f"CC={GCC}", f"CFLAGS={' '.join(STRICT)}", "all"], check=False, cwd=out,
+                                      capture_output=True, text=True, timeout=time_limit(120))
+                assert proc.returncode == 0, proc.stdout + proc.stderr
+                assert proc.stderr == "", proc.stderr
+                example = out / f"{name}_example"
+            else:
+                for src in sources:
+                    _gcc([*STRICT, "-c", "-o", objects[src], out / src], out)
+                example = out / "example"
+                _gcc([*STRICT, "-o", example, *objects.values(), "-lm"], out)
             seconds = time.perf_counter() - start
-            _gcc([*STRICT, "-o", out / "example", *objects.values(), "-lm"], out)
-            done[name] = SimpleNamespace(dir=out, objects=objects, example=out / "example", seconds=seconds)
+            assert all(o.is_file() for o in objects.values()) and example.is_file()
+            done[name] = SimpleNamespace(dir=out, objects=objects, example=example, seconds=seconds)
         return done[name]
     return get
 
@@ -222,17 +239,25 @@ def _equivalence(g, n: int, seed: int = 0):
         kappa = np.linalg.cond(G)
         tolerance = np.maximum(tolerance, 1e-15 * np.nan_to_num(kappa, nan=np.inf, posinf=np.inf))
     ctrl = g.module.Controller()
-    worst, statuses = 0.0, {}
+    Ug, Zg, Sg = np.empty_like(Un), np.empty_like(Zn), np.empty(n, dtype=int)
     for i in range(n):
         ctrl.set_z(Z[i])
-        u, status = ctrl.step_status(X[i], R[i])
-        assert status == Sn[i, 0], (i, status, Sn[i, 0])
-        statuses[status] = statuses.get(status, 0) + 1
-        z = ctrl.z
-        for a, b, bp in ((u, Un[i], np.clip(Up[i], lo, hi)), (z, Zn[i], Zp[i])):
+        Ug[i], Sg[i] = ctrl.step_status(X[i], R[i])
+        Zg[i] = ctrl.z
+    wrong = np.flatnonzero(Sg != Sn[:, 0])
+    assert wrong.size == 0, (wrong[0], Sg[wrong[0]], Sn[wrong[0], 0])
+    statuses = {int(s): int(c) for s, c in zip(*np.unique(Sg, return_counts=True))}
+    # the comparison of every point at once (it was point by point, 2 s of numpy calls a model): a
+    # point whose excess is NaN in any component is skipped, as max(worst, nan) skipped it
+    worst = 0.0
+    with np.errstate(invalid="ignore"):
+        for a, b, bp in ((Ug, Un, np.clip(Up, lo, hi)), (Zg, Zn, Zp)):
             scale = np.maximum(1.0, np.abs(b))
             excess = np.abs(a - b) - np.nan_to_num(np.abs(bp - b), nan=0.0)
-            worst = max(worst, float(np.max(np.maximum(excess, 0) / scale)) * 1e-12 / tolerance[i])
+            per_point = np.max(np.maximum(excess, 0) / scale, axis=1) * 1e-12 / tolerance
+            per_point = per_point[~np.isnan(per_point)]
+            if per_point.size:
+                worst = max(worst, float(np.max(per_point)))
     return worst, statuses
 
 
@@ -250,8 +275,10 @@ def test_c_step_equals_law_step(name, generated):
 
 @pytest.mark.slow
 @needs_gcc
-@pytest.mark.parametrize("name", BUNDLED)
+@pytest.mark.parametrize("name", [n for n in BUNDLED if n not in ("unicycle", "quadrotor")])
 def test_c_step_equals_law_step_every_model(name, generated):
+    """As test_c_step_equals_law_step (which checks the unicycle and the quadrotor at 10,000 points) for every
+    other bundled model."""
     worst, statuses = _equivalence(generated(name), 10_000, seed=1)
     print(f"\n{name}: max relative difference beyond the conditioning {worst:.1e}; statuses {statuses}")
     assert worst <= 1e-12
@@ -718,21 +745,21 @@ def test_the_cli_check_reports_an_old_layout_folder(tmp_path, capsys):
     assert f"stale: {out / 'double_integrator' / 'c'} " in capsys.readouterr().out
 
 
-@pytest.mark.slow
-def test_bundled_codegen_folder_is_fresh():
-    assert generate_all(str(MODELS), str(ROOT / "codegen"), check=True) == []
+# That codegen/ matches a fresh generation of every bundled model is .ci/run's `flatnr codegen --all --check`
+# (it was also a test here, rendering every model again: 21 s); the check itself is tested above on a copy.
 
 
 @pytest.mark.slow
 @needs_gcc
 @pytest.mark.parametrize("name", BUNDLED)
-def test_every_bundled_example_builds_with_make_and_runs(name, generated, tmp_path):
-    g = generated(name)
-    if shutil.which("make") is None:
+def test_every_bundled_example_builds_with_make_and_runs(name, c_build):
+    """`make all` with the strict flags (the c_build fixture, in a copy of the generated tree), then
+    `make run`: the example runs and every step succeeds."""
+    if MAKE is None:
         pytest.skip("make is not installed")
-    shutil.copytree(g.root / "c", tmp_path / "c")
-    proc = subprocess.run(["make", f"CFLAGS={' '.join(STRICT)}", "run"], check=False, cwd=tmp_path / "c", capture_output=True,
-                          text=True, timeout=time_limit(120))
+    b = c_build(name)
+    proc = subprocess.run([MAKE, f"CC={GCC}", f"CFLAGS={' '.join(STRICT)}", "run"], check=False, cwd=b.dir,
+                          capture_output=True, text=True, timeout=time_limit(120))
     print(f"\n{name}: {proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ''}")
     assert proc.returncode == 0, proc.stdout + proc.stderr
 

@@ -19,13 +19,15 @@ docstring of ``docs/run_blocks.py``, which runs them):
 
 Also here: the message table of ``docs/model-format.md`` against ``load_model`` on
 ``tests/bad_models/``, the CLI page against the argument parser, the runner's own failure
-modes, and ``mkdocs build --strict`` (skipped, with the reason, when the ``docs`` extra is not
-installed: ``pip install -e '.[docs]'``). The tutorials and the build are ``slow``.
+modes, and ``mkdocs build --strict`` (run by ``.ci/run`` after the suite with ``FLATNR_DOCS_BUILD=1``,
+which installs the ``docs`` extra first, ``pip install -e '.[docs]'``; skipped otherwise). The tutorials
+and the build are ``slow``.
 """
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import re
 import subprocess
 import sys
@@ -53,9 +55,12 @@ def _param(page: Path):
     return pytest.param(page, id=rel, marks=marks)
 
 
+PAGE_SECONDS = 1200
+
+
 def _run_page(page: Path, workdir: Path) -> None:
     proc = subprocess.run([sys.executable, str(RUNNER), str(page), "--workdir", str(workdir)],
-                          cwd=REPO, capture_output=True, text=True, timeout=1200)
+                          cwd=REPO, capture_output=True, text=True, timeout=PAGE_SECONDS)
     if proc.returncode != 0:
         pytest.fail(f"{page.relative_to(REPO)}: an example failed\n{proc.stderr[-6000:]}\n"
                     f"--- runner output (tail):\n{proc.stdout[-3000:]}", pytrace=False)
@@ -195,12 +200,20 @@ def test_runner_leaves_installation_and_the_test_suite_to_ci():
 _DOCS_EXTRA = ("mkdocs", "mkdocstrings", "mkdocstrings_handlers.python", "pymdownx", "latex2mathml")
 
 
+#: the site build (about 13 s) is the step of ``.ci/run`` that follows the suite and installs the docs
+#: extra; the suite itself runs it only when asked to: ``FLATNR_DOCS_BUILD=1 pytest tests/test_docs.py -k mkdocs``
+#: (then a missing docs extra is a failure, not a skip)
+DOCS_BUILD = os.environ.get("FLATNR_DOCS_BUILD", "").strip().lower() in ("1", "true", "yes")
+
+
 @pytest.mark.slow
+@pytest.mark.skipif(not DOCS_BUILD, reason="the site build is .ci/run's step after the suite; "
+                    "FLATNR_DOCS_BUILD=1 runs it here")
 def test_mkdocs_build_strict(tmp_path):
     missing = [name for name in _DOCS_EXTRA if importlib.util.find_spec(name.split(".")[0]) is None
                or importlib.util.find_spec(name) is None]
-    if missing:
-        pytest.skip(f"the docs extra is not installed ({', '.join(missing)} missing): pip install -e '.[docs]'")
+    if missing:     # asked for (FLATNR_DOCS_BUILD=1, as .ci/run does): a missing extra fails, it never skips
+        pytest.fail(f"the docs extra is not installed ({', '.join(missing)} missing): pip install -e '.[docs]'")
     site = tmp_path / "site"
     proc = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)],
                           cwd=REPO, capture_output=True, text=True, timeout=900)

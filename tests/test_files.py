@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import time_limit
 
 from flatnr.cli import main
 from flatnr.core import files
@@ -218,18 +219,44 @@ def test_leftovers_are_cleaned_when_ours_and_refused_otherwise(tmp_path):
     assert (foreign / "thesis.tex").read_text() == "my thesis\n" and _sets_of(out) == {"B"}
 
 
-_DRIVER = textwrap.dedent("""
-    import json, sys
-    sys.path.insert(0, {tests!r})
-    from test_files import _set
-    from flatnr.core.files import write_tree
+def _killed_at_random_moments(loop, kills: int, seconds: float, seed: int, after_kill) -> None:
+    """Run ``loop()`` (it never returns) in a child process and SIGKILL it ``kills`` times, each after a
+    random ``uniform(0, seconds)`` of running; ``after_kill(k)`` checks the files after kill ``k``.
+
+    The child is forked from this process, so it starts in milliseconds with flatnr imported (and the
+    controller derived): every kill lands inside ``loop``. A fresh interpreter spent most of each
+    trial importing and deriving, where a kill can leave nothing half-written."""
+    import multiprocessing
+
+    fork = multiprocessing.get_context("fork")
+    rng = random.Random(seed)
+    for k in range(kills):
+        started = fork.Event()
+        proc = fork.Process(target=_run_forever, args=(loop, started), daemon=True)
+        proc.start()
+        assert started.wait(time_limit(3)), "the child did not start"
+        time.sleep(rng.uniform(0.0, seconds))
+        proc.kill()                                                    # SIGKILL
+        proc.join()
+        assert proc.exitcode == -signal.SIGKILL, f"the child ended before kill {k} (exit {proc.exitcode})"
+        after_kill(k)
+
+
+def _run_forever(loop, started) -> None:
+    """The child: quiet (no output into the parent's captured streams), then ``loop()`` until killed."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+    started.set()
+    loop()
+
+
+def _write_sets_forever(out: Path) -> None:
     sets = [_set("A"), _set("B")]
-    print("ready", flush=True)
     k = 0
     while True:
-        write_tree({out!r}, sets[k % 2])
+        write_tree(str(out), sets[k % 2])
         k += 1
-    """)
 
 
 @pytest.mark.slow
@@ -238,21 +265,18 @@ def test_a_run_killed_at_random_moments_leaves_the_old_or_the_new_set(tmp_path):
     out = tmp_path / "out"
     write_tree(str(out), _set("A"))
     (out / "main.o").write_bytes(b"build output")
-    rng = random.Random(20)
     seen = set()
-    for _ in range(20):
-        proc = subprocess.Popen([sys.executable, "-c", _DRIVER.format(tests=str(ROOT / "tests"), out=str(out))],
-                                stdout=subprocess.PIPE, text=True, cwd=tmp_path)
-        assert proc.stdout.readline().strip() == "ready"
-        time.sleep(rng.uniform(0.0, 0.25))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+
+    def after_kill(k):
         tags = _sets_of(out)
-        assert len(tags) == 1, f"a mixed set after a kill: {tags}"        # the old or the new set, whole
-        seen |= tags
+        assert len(tags) == 1, f"a mixed set after kill {k}: {tags}"      # the old or the new set, whole
+        seen.update(tags)
         assert (out / "main.o").read_bytes() == b"build output"
         write_tree(str(out), _set("A"))                                    # the next run cleans up
         assert _litter(tmp_path, out) == [] and _sets_of(out) == {"A"}
+
+    _killed_at_random_moments(lambda: _write_sets_forever(out), kills=20, seconds=0.25, seed=20,
+                              after_kill=after_kill)
     print(f"\nsets seen after the 20 kills: {sorted(seen)}")
 
 
@@ -285,9 +309,25 @@ def test_concurrent_runs_never_interleave(tmp_path):
     assert mixed == [] and snapshots > 0 and len(_sets_of(out)) == 1 and _litter(tmp_path, out) == []
 
 
+def _codegen_forever(out: Path) -> None:
+    """`flatnr codegen` (flatnr.cli.main, what the `flatnr` script runs) again and again, alternating
+    two controllers (alpha 10 and 11: every run rewrites the tree)."""
+    k = 0
+    while True:
+        code = main(["codegen", MODEL, "--target", "c", "--out", str(out), "--alpha", str(10 + k % 2)])
+        if code != 0:                   # the child ends early: the parent's exit-code check fails the test
+            raise SystemExit(f"flatnr codegen exited {code}")
+        k += 1
+
+
 @pytest.mark.slow
 def test_codegen_killed_at_random_moments(tmp_path):
-    """The real CLI: `flatnr codegen` killed (SIGKILL) at random moments, alternating two controllers."""
+    """The real CLI: `flatnr codegen` killed (SIGKILL) at random moments, alternating two controllers.
+
+    The runs are flatnr.cli.main in a forked child (_killed_at_random_moments): a run takes about
+    0.05 s once the controller is derived, so a kill within 0.5 s falls anywhere in the render or
+    the write of one of several runs (a separate `flatnr` process spent about 2 s of each trial
+    importing, where a kill proves nothing)."""
     out = tmp_path / "gen"
     assert main(["codegen", MODEL, "--target", "c", "--out", str(out), "--alpha", "10"]) == 0
 
@@ -295,14 +335,10 @@ def test_codegen_killed_at_random_moments(tmp_path):
         return {json.loads((out / "controller.json").read_text())["inputs_sha256"]} | \
             {line.split()[3] for p in out.iterdir() if p.suffix in (".c", ".h") for line in p.read_text().splitlines()[1:2]}
 
-    rng = random.Random(7)
-    for k in range(20):
-        proc = subprocess.Popen(["flatnr", "codegen", MODEL, "--target", "c", "--out", str(out),
-                                 "--alpha", str(10 + k % 2)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(rng.uniform(0.5, 4.0))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+    def after_kill(k):
         assert len(digests()) == 1, f"a mixed set after kill {k}"
+
+    _killed_at_random_moments(lambda: _codegen_forever(out), kills=20, seconds=0.5, seed=7, after_kill=after_kill)
     assert main(["codegen", MODEL, "--target", "c", "--out", str(out)]) == 0
     assert _litter(tmp_path, out) == [] and len(digests()) == 1
 

@@ -1,5 +1,5 @@
-"""The hostile-input campaign of issue 15 (tests/hostile/campaign.py), reduced: two cases of every class of
-its quick campaign, through the real command line in subprocesses.  No run may end in a traceback, a
+"""The hostile-input campaign of issue 15 (tests/hostile/campaign.py), reduced: the first case of every class
+of its quick campaign, through the real command line in subprocesses.  No run may end in a traceback, a
 hang, an internal error, a non-finite or out-of-bounds controller output, a touched file or an escaped
 payload.  The full campaign (about 1900 runs) is ``python tests/hostile/campaign.py``; its table is in
 the issue's closing note.  The classifier itself is checked to catch each kind of defect.
@@ -29,7 +29,10 @@ def campaign():
     return _campaign()
 
 
-def _reduced(campaign, ws, per_class: int = 2):
+def _reduced(campaign, ws, per_class: int = 1):
+    """The first ``per_class`` cases of every class: one, each a separate process of up to 10 s (the fuzz
+    runs); a second per class doubled the test's time and tried no class more.  The whole quick campaign
+    is ``python tests/hostile/campaign.py --quick``."""
     cases, seen = [], {}
     for case in campaign.build_cases(ws, quick=True, seed=15):
         if seen.get(case.klass, 0) < per_class:

@@ -187,9 +187,15 @@ def test_not_flat_model_refuses_its_flat_law_with_exit_2(name, command, tmp_path
     assert not (tmp_path / "out").exists()                   # nothing written for a refused law
 
 
+#: the model whose `check` runs in a separate process (what a user runs: the exit code and stdout of a real
+#: process); the others call flatnr.cli.main in this process (1-2 s of interpreter start and imports each)
+CHECKED_IN_A_PROCESS = "two_tank_cascade"
+
+
 @pytest.mark.parametrize("name", [pytest.param(n, marks=_marks(n)) for n in sorted(LIBRARY)])
-def test_check_cli_exits_0(name):
-    proc = _cli("check", "--format", "json", MODELS / f"{name}.toml")
+def test_check_cli_exits_0(name, capsys, monkeypatch):
+    args = ("check", "--format", "json", MODELS / f"{name}.toml")
+    proc = _cli(*args) if name == CHECKED_IN_A_PROCESS else _main(capsys, monkeypatch, *args)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     data = json.loads(proc.stdout)
     assert data["closed_form"] and data["certificate"]["ok"]

@@ -227,8 +227,28 @@ def test_codegen_all_counts_models_and_writes_the_same_files(monkeypatch, capsys
     assert code == 0 and out == "" and "codegen: 1/1" in err
 
 
+class _Row(dict):
+    """A row of a stand-in orders table: every field it was not given reads "$x$" (the template prints text)."""
+
+    def __missing__(self, key):
+        return "$x$"
+
+
+def _small_orders(rmax: int = 8) -> dict:
+    """A stand-in for proofs.orders_data: one row of each of its tables."""
+    from flatnr import __version__
+
+    return {"version": __version__, "rows": [_Row(r=1)], "orders": [_Row(r=1, tex=_Row())], "general": _Row(),
+            "sampled": [_Row(r=1, cells=["$x$"])], "sampled_deltas": ["1/10"], "boundary": [_Row(r=1)]}
+
+
 @pytest.mark.slow
 def test_proofs_count_models_and_write_the_same_files(monkeypatch, capsys, tmp_path):
+    import flatnr.artifacts.proofs as proofs
+
+    # the model-independent orders tables (10-20 s cold of exact sampled sets and boundary simulations, the
+    # subject of tests/test_proofs.py) count no model and print no progress: both runs get one small table
+    monkeypatch.setattr(proofs, "orders_data", _small_orders)
     models = tmp_path / "models"
     models.mkdir()
     shutil.copy(MODELS / "double_integrator.toml", models)
@@ -237,3 +257,4 @@ def test_proofs_count_models_and_write_the_same_files(monkeypatch, capsys, tmp_p
     assert code0 == code1 == 0 and err0 == "" and out0.replace("plain", "X") == out1.replace("tty", "X")
     assert _counter(err1, "proofs", 1) == ["proofs: 0/1", "proofs: 1/1 double_integrator"]
     assert _tree(tmp_path / "plain") == _tree(tmp_path / "tty") and "double_integrator.md" in _tree(tmp_path / "tty")
+    assert "orders.md" in _tree(tmp_path / "tty")

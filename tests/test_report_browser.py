@@ -3,7 +3,7 @@
 The page gets a small probe script (appended to a copy) that records script errors and, once the
 page has loaded, what a reader would see: raw LaTeX anywhere in the text, the number of images
 and of decoded images, the number of MathML formulas.  Chromium prints the DOM with the probe's
-findings (``--dump-dom``) and takes a screenshot.  Skipped, with the reason, where no Chromium is
+findings (``--dump-dom``) and takes a screenshot, in one run.  Skipped, with the reason, where no Chromium is
 installed (``.ci/run`` installs Debian's ``chromium``).
 """
 import json
@@ -51,12 +51,14 @@ def _browser(*args, timeout=120):
 def _open(tmp_path, html: str, name: str):
     page = tmp_path / f"{name}.html"
     page.write_text(html.replace("</body>", PROBE + "</body>"), encoding="utf-8")
-    run = _browser("--virtual-time-budget=5000", "--dump-dom", page.as_uri())
+    shot = tmp_path / f"{name}.png"
+    # one browser start for both (about 2 s each): headless Chromium prints the DOM and writes the screenshot
+    # of the same page once the virtual time budget has run out, after the load event (the probe has run)
+    run = _browser("--virtual-time-budget=5000", "--window-size=1200,2400", "--dump-dom", f"--screenshot={shot}",
+                   page.as_uri())
     match = re.search(r'data-check="([^"]*)"', run.stdout)
     assert match, f"the probe did not run:\n{run.stderr[-2000:]}"
     check = json.loads(match.group(1).replace("&quot;", '"').replace("&amp;", "&"))
-    shot = tmp_path / f"{name}.png"
-    _browser("--window-size=1200,2400", f"--screenshot={shot}", page.as_uri())
     return check, run.stderr, shot
 
 

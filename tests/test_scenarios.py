@@ -1,7 +1,9 @@
 """Every scenario in --quick mode: under a minute, numeric rows, and its qualitative claims hold."""
+import functools
 import time
 
 import pytest
+from conftest import time_limit
 
 from flatnr.cli import main
 from flatnr.studies import format_markdown, list_scenarios, run_scenario
@@ -9,12 +11,20 @@ from flatnr.studies import format_markdown, list_scenarios, run_scenario
 REQUIRED = {"rmse", "peak_error", "compute_us_median"}
 
 
+@functools.lru_cache(maxsize=None)
+def quick_run(name: str):
+    """(result, seconds) of ``run_scenario(name, quick=True)``, run once per test process: the plot test below
+    takes the result the scenario test checked (the same call; a scenario's quick run is deterministic)."""
+    t0 = time.perf_counter()
+    res = run_scenario(name, quick=True)
+    return res, time.perf_counter() - t0
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list_scenarios())
 def test_quick_scenario(name):
-    t0 = time.perf_counter()
-    res = run_scenario(name, quick=True)
-    assert time.perf_counter() - t0 < 60
+    res, seconds = quick_run(name)
+    assert seconds < time_limit(30)      # a guard against hangs: 5-35 s idle, twice that at load 7
     assert res.rows and all(REQUIRED <= set(r) for r in res.rows)
     assert res.claims, "every scenario states at least one claim"
     failed = [c for c, holds in res.claims if not holds]
@@ -52,7 +62,7 @@ def test_a_foreign_plot_is_refused_and_force_overwrites_it(capsys, tmp_path, mon
 
     plots = tmp_path / "plots"
     plots.mkdir()
-    res = run_scenario("memoryless", quick=True)
+    res, _ = quick_run("memoryless")
     stem = next(iter(res.plots))
     (plots / f"{stem}.png").write_bytes(b"\x89PNG\r\n\x1a\nmine")
     monkeypatch.setattr(flatnr.studies, "run_scenario", lambda name, quick=False: res)

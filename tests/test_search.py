@@ -72,14 +72,22 @@ def test_every_bundled_model_has_an_expectation():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(EXPECTED))
-def test_bundled_model_without_flat_outputs(name, tmp_path):
-    model = load_model(without_flat_outputs(MODELS / f"{name}.toml", tmp_path))
-    assert model.flat_outputs == ()
+def test_bundled_model_without_flat_outputs(name, tmp_path, monkeypatch):
+    # the copy is read as models/NAME.toml from tmp_path: the path (part of the derivation cache's key) that
+    # docs/find-flat-outputs.md and `flatnr find-flat-outputs models/NAME.toml` use, so a certification one of
+    # them made answers here (the same model: the search drops declared flat outputs before it starts)
+    (tmp_path / "models").mkdir()
+    monkeypatch.chdir(tmp_path)
+    model = load_model(Path("models") / without_flat_outputs(MODELS / f"{name}.toml", tmp_path / "models").name)
+    assert model.flat_outputs == () and model.source == f"models/{name}.toml"
     start = time.perf_counter()
     # a short exploration after the first certified output keeps the suite's time down
-    # "none found" searches every candidate: 30 s (not scaled) bound it; the verdict is the same with the
-    # time limit reached (multi-input: never "not flat" without a proof)
-    result = find_flat_outputs(model, timeout=30.0 if EXPECTED[name] == "none" else time_limit(60), explore=5.0)
+    # "none found" searches every candidate: 12 s (not scaled) bound it; the verdict is the same with the
+    # time limit reached (multi-input: never "not flat" without a proof; a proof can only come from the
+    # steps before the candidates, autonomous states and the linear case, which run first). The dynamic
+    # bicycle's fourth candidate (X, vx) has an ill-conditioned flag whose high-precision rank test gives up
+    # after its 20 s safety limit (flatnr.flat.structure), so a 30 s bound only added that wait
+    result = find_flat_outputs(model, timeout=12.0 if EXPECTED[name] == "none" else time_limit(60), explore=5.0)
     elapsed = time.perf_counter() - start
     print(f"{name}: {result.status} in {elapsed:.1f} s (first certified at {result.first_found}) -- {result.verdict}")
     expected = EXPECTED[name]

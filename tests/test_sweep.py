@@ -75,7 +75,7 @@ def test_dask_executor_matches_local(unicycle):
 
 
 @pytest.mark.slow
-def test_cli(tmp_path, capsys):
+def test_cli(tmp_path, capsys, monkeypatch):
     out, plot = tmp_path / "r.csv", tmp_path / "r.png"
     assert main(["sweep", "models/unicycle.toml", "--alpha", "2:50:6", "--horizon", "0.1:0.5:4",
                  "--duration", "4", "--out", str(out), "--plot", str(plot), "--format", "json"]) == 0
@@ -88,6 +88,13 @@ def test_cli(tmp_path, capsys):
     assert main(["sweep", "models/unicycle.toml", "--alpha", "2:50:2", "--horizon", "0.1:0.5:2",
                  "--out", str(mine)]) == 2
     assert mine.read_text() == "precious\n"
+    try:        # the same refused connection, given up after 1 s instead of sweep's 10 s (10 s of this test's 12)
+        import dask.distributed as distributed
+    except ImportError:
+        distributed = None
+    if distributed is not None:
+        patient = distributed.Client
+        monkeypatch.setattr(distributed, "Client", lambda address, timeout=None, **kw: patient(address, timeout="1s", **kw))
     assert main(["sweep", "models/unicycle.toml", "--alpha", "2:50:2", "--horizon", "0.1:0.5:2",
                  "--executor", "dask://127.0.0.1:1"]) == 2
     assert "Dask scheduler" in capsys.readouterr().err

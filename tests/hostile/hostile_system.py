@@ -159,6 +159,25 @@ def _make(path: str, content: bytes) -> str:
     return path
 
 
+#: the bytes of `flatnr report DI --out FILE` (deterministic), kept for the next build of the cases in this process
+_GENERATED_REPORT: list[bytes] = []
+
+
+def _generated_report(path: str, cwd: str) -> bool:
+    """Write a report flatnr generated (for the double integrator) to ``path``: True when there is one.
+
+    The command runs once per process; a second build of the cases (tests/test_hostile_campaign.py builds
+    them three times) copies its bytes, the same file a second run would write."""
+    if not _GENERATED_REPORT:
+        proc = run_quietly([*flatnr_command(), "report", DI, "--out", path], cwd=cwd, timeout=300)
+        if proc.returncode not in (0, 1) or not os.path.exists(path):
+            return False
+        _GENERATED_REPORT.append(open(path, "rb").read())
+        return True
+    _make(path, _GENERATED_REPORT[0])
+    return True
+
+
 def overwrite_cases(ws: Workspace, quick: bool) -> list[Case]:
     cases = []
     f = ws.folder("overwrite")
@@ -195,8 +214,7 @@ def overwrite_cases(ws: Workspace, quick: bool) -> list[Case]:
                           protect=(path, os.path.join(f, "readme.md"))))
     # generated, then edited
     edited = os.path.join(f, "edited.md")
-    proc = run_quietly([*flatnr_command(), "report", DI, "--out", edited], cwd=f, timeout=300)
-    if proc.returncode in (0, 1) and os.path.exists(edited):
+    if _generated_report(edited, f):
         for k, change in enumerate((lambda b: b + b"\nmy note\n", lambda b: b.replace(b"\n", b"\r\n"),
                                     lambda b: b[:-1], lambda b: b"\n" + b)):
             path = _make(os.path.join(f, f"edited{k}.md"), change(open(edited, "rb").read()))
@@ -389,7 +407,9 @@ def csv_cases(ws: Workspace, quick: bool) -> list[Case]:
                            + "".join(f"{i},0,0," + ",".join("0" for _ in range(1021)) + "\n" for i in range(3))).encode(),
                           ANSWER),
         "dup_100k.csv": (("t,px,py," + ",".join("c" for _ in range(1020)) + "\n0,0,0\n").encode(), REFUSE),
-        "rows_1000001.csv": ((header + rows(1_000_001, dt=1e-3)).encode(), REFUSE),
+        # 28 MB that take seconds to format: a function, written by the case's setup when the case runs (every
+        # build of the campaign's cases, also of the --quick one that does not run it, paid for it)
+        "rows_1000001.csv": (lambda: (header + rows(1_000_001, dt=1e-3)).encode(), REFUSE),
         "start_1000.csv": ((header + rows(50, t0=1000.0)).encode(), REFUSE),
         "start_negative.csv": ((header + rows(50, t0=-2.0)).encode(), ANSWER),
         "only_negative.csv": ((header + rows(5, t0=-10.0, dt=1.0)).encode(), frozenset({0, 1, 2})),
@@ -415,10 +435,14 @@ def csv_cases(ws: Workspace, quick: bool) -> list[Case]:
         "negative_zero.csv": ((header + "-0.0,0,0\n1,0,0\n").encode(), ANSWER),
     }
     for i, (name, (content, expect)) in enumerate(sorted(tables.items())):
-        path = _make(os.path.join(f, name), content)
+        path, setup = os.path.join(f, name), None
+        if callable(content):
+            setup = lambda case, path=path, content=content: _make(path, content())  # noqa: E731
+        else:
+            _make(path, content)
         cases.append(Case(9 if name in ("cols_100k.csv", "rows_1000001.csv", "long_time.csv") else 10,
                           f"reference {name}", ("verify", UNI, "--reference", path, "--timeout", T, "--format", "json"),
-                          expect, cwd=f, limit=120, check=_fast(60) if expect == REFUSE else None,
+                          expect, cwd=f, limit=120, check=_fast(60) if expect == REFUSE else None, setup=setup,
                           quick=quick and name in ("cols_100k.csv", "start_1000.csv", "huge_values.csv")))
     sparse = os.path.join(f, "sparse_65MB.csv")
     with open(sparse, "wb") as handle:
