@@ -14,6 +14,8 @@ from flatnr.artifacts.cemit import emit_unit, lane_macros, unsupported
 from flatnr.artifacts.codegen import core_unit
 from flatnr.control.laws import law_from_model
 
+import cbuild
+
 GCC = shutil.which("gcc")
 needs_gcc = pytest.mark.skipif(GCC is None, reason="gcc is not installed")
 STRICT = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-fPIC", "-shared"]
@@ -32,14 +34,13 @@ def _ops(x, y):
             ca.sinh(x), ca.cosh(x), ca.tanh(x), ca.asinh(x), ca.acosh(x), ca.atanh(x), ca.log1p(x), ca.expm1(x)]
 
 
-def _build(tmp: Path, unit_source: str, unit_header: str, flags) -> ctypes.CDLL:
-    (tmp / "t_casadi.c").write_text(unit_source)
-    (tmp / "t_casadi.h").write_text(unit_header)
-    lib = tmp / f"t{abs(hash(tuple(flags)))}.so"
-    proc = subprocess.run([GCC, *STRICT, *flags, "-o", str(lib), "t_casadi.c", "-lm"], cwd=tmp,
-                          capture_output=True, text=True, check=False)
+def _build(unit_source: str, unit_header: str, flags) -> ctypes.CDLL:
+    """The unit built as a shared library through tests/cbuild.py (content-keyed: the quadrotor's
+    default and -march=native builds are compiled once for the two tests that load them)."""
+    proc = cbuild.build([GCC, *STRICT, *flags, "-o", "t.so", "t_casadi.c", "-lm"],
+                        {"t_casadi.c": unit_source, "t_casadi.h": unit_header}, "t.so")
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
-    return ctypes.CDLL(str(lib))
+    return ctypes.CDLL(proc.path)
 
 
 def _call(lib, name: str, fn: ca.Function, inputs: list[np.ndarray]) -> list[np.ndarray]:
@@ -58,12 +59,12 @@ def _same(a, b) -> bool:
 
 @needs_gcc
 @pytest.mark.parametrize("label,flags", CONFIGS)
-def test_every_operation_is_casadis_arithmetic(label, flags, tmp_path):
+def test_every_operation_is_casadis_arithmetic(label, flags):
     x, y = ca.SX.sym("x"), ca.SX.sym("y")
     fn = ca.Function("ops", [x, y], [ca.vertcat(*_ops(x, y))])
     assert unsupported([fn]) is None
     unit = emit_unit("t", [("t_ops", fn)])
-    lib = _build(tmp_path, unit.source, unit.header, flags)
+    lib = _build(unit.source, unit.header, flags)
     trig = {29, 30, 31}                      # sin, cos, tan: the kernel's (within 2 ulp) unless exact
     for a in SPECIAL:
         for b in SPECIAL:
@@ -76,6 +77,35 @@ def test_every_operation_is_casadis_arithmetic(label, flags, tmp_path):
                     assert _same(g, w), (label, k, a, b, g, w)
 
 
+@needs_gcc
+def test_the_build_cache_is_keyed_by_content_and_keeps_the_diagnostics(tmp_path, monkeypatch):
+    """tests/cbuild.py: a hit returns the same file and the first build's warnings; another source,
+    header or flag is another build; a failed build is not kept; two writers of one entry agree."""
+    import concurrent.futures
+
+    monkeypatch.setenv("FLATNR_CACHE_DIR", str(tmp_path / "cache"))
+    header = "#define K 2\n"
+    source = '#include "k.h"\nint f(int x) { int unused; return K * x; }\n'
+    argv = [GCC, "-std=c99", "-Wall", "-fPIC", "-shared", "-o", "k.so", "k.c"]
+    first = cbuild.build(argv, {"k.c": source, "k.h": header}, "k.so")
+    assert first.returncode == 0 and not first.cached and "unused" in first.stderr
+    again = cbuild.build(argv, {"k.c": source, "k.h": header}, "k.so")
+    assert again.cached and again.path == first.path and again.stderr == first.stderr
+    assert ctypes.CDLL(again.path).f(21) == 42
+    other = {"header": cbuild.build(argv, {"k.c": source, "k.h": "#define K 3\n"}, "k.so"),
+             "source": cbuild.build(argv, {"k.c": source + "\n", "k.h": header}, "k.so"),
+             "flag": cbuild.build([*argv, "-O1"], {"k.c": source, "k.h": header}, "k.so")}
+    assert all(not b.cached and b.path != first.path for b in other.values())
+    assert ctypes.CDLL(other["header"].path).f(21) == 63
+    bad = {"k.c": "int f(void) { return }\n", "k.h": header}
+    assert cbuild.build(argv, bad, "k.so").returncode != 0 and cbuild.build(argv, bad, "k.so").returncode != 0
+    racing = {"k.c": source.replace("K * x", "K * x + 1"), "k.h": header}
+    with concurrent.futures.ThreadPoolExecutor(4) as pool:
+        paths = set(pool.map(lambda _: cbuild.build(argv, racing, "k.so").path, range(4)))
+    assert len(paths) == 1 and ctypes.CDLL(paths.pop()).f(1) == 3
+    assert not [p for p in (tmp_path / "cache" / "cbuild").iterdir() if p.name.startswith(".tmp-")]
+
+
 def test_unsupported_operations_are_named():
     x = ca.SX.sym("x")
     assert unsupported([ca.Function("f", [x], [ca.erfinv(x)])]) == "erfinv"
@@ -83,7 +113,7 @@ def test_unsupported_operations_are_named():
 
 
 @needs_gcc
-def test_the_sincos_kernel_is_within_two_ulp_of_libm(tmp_path):
+def test_the_sincos_kernel_is_within_two_ulp_of_libm():
     """Batches of four angles (one sin and cos each at one trigonometric depth) against libm."""
     xs = ca.SX.sym("x", 4)
     fn = ca.Function("trig", [xs], [ca.vertcat(*[ca.sin(xs[i]) for i in range(4)], *[ca.cos(xs[i]) for i in range(4)])])
@@ -93,7 +123,7 @@ def test_the_sincos_kernel_is_within_two_ulp_of_libm(tmp_path):
     samples = np.concatenate([rng.uniform(-0.785, 0.785, 4000), rng.uniform(-10, 10, 4000), rng.uniform(-1e5, 1e5, 4000),
                               np.arange(-40, 41) * np.pi / 4, [0.0, -0.0, 1e-310, 2e5, np.inf, np.nan]])
     for label, flags in CONFIGS:
-        lib = _build(tmp_path, unit.source, unit.header, flags)
+        lib = _build(unit.source, unit.header, flags)
         for chunk in np.array_split(samples, len(samples) // 4):
             arg = np.resize(chunk, 4)
             got = _call(lib, "t_trig", fn, [arg])[0]
@@ -143,7 +173,7 @@ def test_lane_macros_cover_every_configuration():
 @needs_gcc
 @pytest.mark.parametrize("name", ["unicycle", pytest.param("pvtol", marks=pytest.mark.slow),
                                   pytest.param("quadrotor", marks=pytest.mark.slow)])
-def test_the_printed_step_is_the_law_in_every_configuration(name, tmp_path):
+def test_the_printed_step_is_the_law_in_every_configuration(name):
     """The step in lanes (pvtol predictor_ff: 3 lanes; quadrotor: 4) against law.raw: bit for bit when
     exact, within a few roundings otherwise (and a status for a status)."""
     model = flatnr.load_model(f"models/{name}.toml")
@@ -158,7 +188,7 @@ def test_the_printed_step_is_the_law_in_every_configuration(name, tmp_path):
     X = np.array([pts[s] for s in model.x]).T
     U = np.array([pts[s] for s in model.u]).T
     for label, flags in CONFIGS:
-        lib = _build(tmp_path, source, header, flags)
+        lib = _build(source, header, flags)
         worst = 0.0
         for x, u in zip(X, U):
             z = law.initial_state(x, u)
@@ -188,7 +218,7 @@ def _has_avx() -> bool:
 
 @pytest.mark.slow
 @needs_gcc
-def test_the_portable_build_dispatches_to_an_avx_copy_with_the_same_results(tmp_path):
+def test_the_portable_build_dispatches_to_an_avx_copy_with_the_same_results():
     """A double kernel of four lanes (the quadrotor predictor) has an AVX copy in the portable build:
     chosen at run time (its ymm instructions are in the object), the results bit for bit those of
     the baseline alone (-DT_NO_DISPATCH) and of -march=native; a float core has no copy."""
@@ -208,7 +238,7 @@ def test_the_portable_build_dispatches_to_an_avx_copy_with_the_same_results(tmp_
               np.nan_to_num(np.array(law.umax), posinf=1e300)] for x, u in zip(X, U)]
     results = {}
     for label, flags in (("portable", []), ("baseline", ["-DT_NO_DISPATCH"]), ("native", ["-march=native"])):
-        lib = _build(tmp_path, source, header, flags)
+        lib = _build(source, header, flags)
         if label == "portable" and shutil.which("objdump") and _has_avx():
             dis = subprocess.run(["objdump", "-d", lib._name], capture_output=True, text=True, check=True).stdout
             assert "%ymm" in dis

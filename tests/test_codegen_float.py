@@ -11,7 +11,7 @@ import flatnr
 from flatnr.artifacts.codegen import generate, render
 from flatnr.artifacts.codegen_precision import compare_precision, relative_rmse
 from flatnr.cli import main
-from flatnr.core.errors import FlatnrError
+from flatnr.core.errors import DerivationTimeout, FlatnrError
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
@@ -73,9 +73,14 @@ def test_float_tracks_like_double(name, tmp_path):
     model = flatnr.load_model(MODELS / f"{name}.toml")
     try:
         flatnr.control.laws.law_from_model(model)
+    except DerivationTimeout:
+        raise                   # a derivation that ran out of time is a failure, never a skip
     except (ValueError, FlatnrError):
         pytest.skip(f"{name}: no default law to generate")
-    p = compare_precision(model, workdir=str(tmp_path))
+    # -D<NAME>_NO_DISPATCH: the double build without the AVX copy of a 4-lane step (quadrotor, blimp,
+    # hill_rendezvous): that copy gives the baseline's results bit for bit (test_codegen_cemit's dispatch
+    # test), so the double trace is the same; the float build has no copy; it is a quarter of the compile
+    p = compare_precision(model, workdir=str(tmp_path), cflags=[f"-D{model.name.upper()}_NO_DISPATCH"])
     print(f"\n{name} ({p.law}): relative RMSE float - double: outputs {p.outputs_rmse:.1e}, inputs {p.inputs_rmse:.1e}"
           f"; final error {p.final_error_double:.1e} (double), {p.final_error_float:.1e} (float)")
     if not p.tracks:

@@ -9,25 +9,34 @@ tests/fuzz/fuzz_controller.c drives a controller with random operations -- steps
 of the model's region and with hostile entries, perturbed params structs, resets with hostile u0,
 hostile set_state and direct writes into z and u0 -- checking the contract after every one, no heap
 allocation, and two non-interfering instances. Default run: the unicycle with 1e5 operations (it
-reaches status 0: it starts from its region, v > 0); slow run: every bundled controller with 1e6.
+reaches status 0: it starts from its region, v > 0); slow run: every bundled controller with 1e5
+(FLATNR_FUZZ_STEPS; .ci/run repeats it with 1e6, reusing these builds through tests/cbuild.py).
 The harness catches deliberately broken controllers.
 """
 import importlib.util
 import itertools
 import json
 import os
+import pathlib
 import shutil
 import subprocess
+import sys
 
 import numpy as np
 import pytest
+
+if os.path.dirname(os.path.abspath(__file__)) not in sys.path:     # tests/hostile loads this file by its path
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import cbuild  # noqa: E402  (tests/cbuild.py: the shared, content-keyed C build cache)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DRIVER = os.path.join(ROOT, "tests", "fuzz", "fuzz_controller.c")
 CODEGEN = os.path.join(ROOT, "codegen")
 #: every generated controller: codegen/<name>/ holds its C library once
 NAMES = sorted(d for d in os.listdir(CODEGEN) if os.path.isfile(os.path.join(CODEGEN, d, f"{d}_controller.h")))
-FLAGS = ["-std=c99", "-O1", "-g", "-Wall", "-Wextra", "-Werror", "-fsanitize=address,undefined",
+#: -g1: line tables only, all a sanitizer's report uses (file:line of every frame); full -g (variable
+#: locations, for a debugger) took 3.5 times as long to compile the quadrotor and finds nothing more
+FLAGS = ["-std=c99", "-O1", "-g1", "-Wall", "-Wextra", "-Werror", "-fsanitize=address,undefined",
          "-fno-sanitize-recover=all", "-fno-omit-frame-pointer",
          "-Wl,--wrap=malloc,--wrap=calloc,--wrap=realloc"]
 _counter = itertools.count()
@@ -58,7 +67,7 @@ def points_header(name: str, folder, n: int = 64, src: str | None = None, model_
 
     def rows(a):
         return ",\n".join("{" + ", ".join(repr(float(v)) for v in row) + "}" for row in a)
-    path = folder / f"points_{name}.h"
+    path = pathlib.Path(folder) / f"points_{name}.h"
     path.write_text(f"#define FUZZ_NPTS {n}\n"
                     f"static const double fuzz_x[{n}][{X.shape[1]}] = {{\n{rows(X)}}};\n"
                     f"static const double fuzz_u[{n}][{U.shape[1]}] = {{\n{rows(U)}}};\n"
@@ -67,18 +76,29 @@ def points_header(name: str, folder, n: int = 64, src: str | None = None, model_
 
 
 def build_driver(name: str, src: str, tmp_path, flags=FLAGS, model_file: str | None = None) -> str:
-    """The fuzz driver compiled against the controller in ``src`` (sanitizers on); the executable's path."""
-    exe = tmp_path / f"fuzz_{name}_{next(_counter)}"
+    """The fuzz driver compiled against the controller in ``src`` (sanitizers on); the executable's path.
+
+    Built through tests/cbuild.py: the same driver, controller, points and flags are compiled once and
+    the executable is shared (the 10^6-operation run of .ci/run reuses the suite's builds). Every
+    bundled controller includes its numeric core (``#include "<name>_casadi.c"``, its functions
+    static): the controller's translation unit is then the whole step, and the core's own unit (which
+    only exports the core to other callers, never called by the driver) is not compiled again."""
     with open(os.path.join(src, "controller.json"), encoding="utf-8") as handle:
         law = json.load(handle).get("law")
     if law == "snrc":           # the SNRC law reads no alpha: its controller does not check it (the header says so)
         flags = [*flags, "-DFUZZ_ALPHA_UNUSED"]
+    files = {fn: pathlib.Path(src, fn) for fn in sorted(os.listdir(src)) if fn.endswith((".c", ".h"))}
+    controller, core = f"{name}_controller.c", f"{name}_casadi.c"
+    included = f'#include "{core}"' in files[controller].read_text(encoding="utf-8")
+    points = points_header(name, tmp_path, src=src, model_file=model_file)
+    files.update({"fuzz_controller.c": pathlib.Path(DRIVER), "fuzz_points.h": pathlib.Path(points)})
+    exe = f"fuzz_{name}"
     cmd = ["gcc", *flags, f"-DCTRL={name}", f"-DCTRL_UPPER={name.upper()}", f'-DCTRL_HEADER="{name}_controller.h"',
-           f'-DFUZZ_POINTS="{points_header(name, tmp_path, src=src, model_file=model_file)}"', f"-I{src}", "-o", str(exe), DRIVER,
-           os.path.join(src, f"{name}_controller.c"), os.path.join(src, f"{name}_casadi.c"), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+           '-DFUZZ_POINTS="fuzz_points.h"', "-I.", "-o", exe, "fuzz_controller.c", controller,
+           *([] if included else [core]), "-lm"]
+    proc = cbuild.build(cmd, files, exe)
     assert proc.returncode == 0, proc.stderr
-    return str(exe)
+    return proc.path
 
 
 def run_driver(exe: str, n: int):

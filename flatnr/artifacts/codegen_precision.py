@@ -15,6 +15,7 @@ import shlex
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +24,7 @@ from flatnr.artifacts.codegen import generate
 from flatnr.core.errors import FlatnrError
 from flatnr.core.model import Model
 
-__all__ = ["FLAGS", "Precision", "compare_precision", "relative_rmse"]
+__all__ = ["FLAGS", "Precision", "compare_precision", "example_sources", "relative_rmse"]
 
 #: the shipped build (Makefile: -std=c99 -O2 -Wall -Wextra -pedantic), warnings as errors
 FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic")
@@ -61,9 +62,19 @@ def relative_rmse(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.max(np.sqrt(np.mean((a - b) ** 2, axis=0)) / np.maximum(rms_b, floor)))
 
 
-def _trace(folder: str, name: str, cc: list[str]) -> tuple[np.ndarray, float]:
-    sources = ["main.c", f"{name}_controller.c", f"{name}_casadi.c", f"{name}_plant_casadi.c"]
-    proc = subprocess.run([*cc, *FLAGS, "-o", "example", *sources, "-lm"], cwd=folder, capture_output=True,
+def example_sources(folder: str, name: str) -> list[str]:
+    """The C files of the generated example's executable: main.c, the controller and the plant; the
+    numeric core's own unit only when the controller does not include it (flatnr's printer: it does,
+    with its functions static, and that unit then only exports the core to other callers -- the
+    Makefile's example links the library archive, from which the linker takes no object of it)."""
+    with open(os.path.join(folder, f"{name}_controller.c"), encoding="utf-8") as handle:
+        included = f'#include "{name}_casadi.c"' in handle.read()
+    return ["main.c", f"{name}_controller.c", *([] if included else [f"{name}_casadi.c"]), f"{name}_plant_casadi.c"]
+
+
+def _trace(folder: str, name: str, cc: list[str], cflags: Sequence[str]) -> tuple[np.ndarray, float]:
+    sources = example_sources(folder, name)
+    proc = subprocess.run([*cc, *FLAGS, *cflags, "-o", "example", *sources, "-lm"], cwd=folder, capture_output=True,
                           text=True, check=False)
     if proc.returncode != 0:
         raise FlatnrError(f"{name}: the generated example does not compile in {folder}: {proc.stderr.strip()[:500]}")
@@ -76,8 +87,10 @@ def _trace(folder: str, name: str, cc: list[str]) -> tuple[np.ndarray, float]:
     return rows, (error, start)
 
 
-def compare_precision(model: Model, law=None, workdir: str | None = None) -> Precision:
-    """Generate, build and run the double and the float controller of ``model``; compare their traces."""
+def compare_precision(model: Model, law=None, workdir: str | None = None, cflags: Sequence[str] = ()) -> Precision:
+    """Generate, build and run the double and the float controller of ``model``; compare their traces.
+
+    ``cflags``: compiler flags added to :data:`FLAGS` for both builds (e.g. ``-D<NAME>_NO_DISPATCH``)."""
     cc = shlex.split(os.environ.get("CC") or "gcc")
     if not cc or shutil.which(cc[0]) is None:
         raise FlatnrError("comparing precisions needs a C compiler (gcc, or set CC)")
@@ -86,7 +99,7 @@ def compare_precision(model: Model, law=None, workdir: str | None = None) -> Pre
         for real in ("double", "float"):
             folder = os.path.join(tmp, real)
             generate(model, "c", folder, law=law, real=real)
-            traces[real] = _trace(folder, model.name, cc)
+            traces[real] = _trace(folder, model.name, cc, tuple(cflags))
     (d, (e_d, start)), (f, (e_f, _)) = traces["double"], traces["float"]
     ny = (d.shape[1] - 1 - model.m)
     return Precision(model.name, str(law.kind if law is not None and not isinstance(law, str) else

@@ -61,11 +61,12 @@ def resources(files: Mapping[str, str], name: str, unity: bool = True) -> dict:
         for fn, text in files.items():
             with open(os.path.join(tmp, fn), "w", encoding="utf-8") as handle:
                 handle.write(text)
-        for src in sources:
+        # with unity the controller's unit includes the core: only that unit is compiled and measured
+        measured = sources[:1] if unity else sources
+        for src in measured:
             proc = subprocess.run([*cc, *FLAGS, "-c", src], cwd=tmp, capture_output=True, text=True, check=False)
             if proc.returncode != 0:
                 return {"error": f"not measured: {cc[0]} failed on {src}: {proc.stderr.strip()[:300]}"}
-        measured = sources[:1] if unity else sources
         frames: dict[str, tuple[int, str]] = {}
         for src in measured:
             su = os.path.join(tmp, src[:-2] + ".su")
