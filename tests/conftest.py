@@ -45,7 +45,7 @@ QUICK_LOOP_EXCLUDED = (
     "test_fuzz.py::test_the_driver_catches_a_broken_controller[set_state takes NaN]",
     "test_fuzz.py::test_the_driver_catches_a_broken_controller[no clipping]",
     "test_flatsys.py::test_bicycle_lane_change_point_to_point",
-    "test_codegen.py::test_regeneration_in_another_process_is_byte_identical",      # a separate process
+    "test_codegen_layout.py::test_regeneration_in_another_process_is_byte_identical",      # a separate process
     "test_sweep.py::test_plot_is_replaced_but_a_foreign_png_is_not",
     "test_koopman.py::test_held_out_one_step_error_is_small[van_der_pol]",
     "test_codegen_cemit.py::test_the_sincos_kernel_is_within_two_ulp_of_libm",
@@ -58,3 +58,79 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.nodeid.split("/")[-1] in excluded:
             item.add_marker(pytest.mark.slow)
+
+
+# --- code generation: one generation and one strict build per model per worker, shared by the codegen
+# test files (tests/codegen_support.py holds the paths and helpers they use)
+@pytest.fixture(scope="session")
+def generated(tmp_path_factory):
+    """name -> model, law, the generated c/ and python/ folders and the imported module (once per session).
+
+    The modules compile into the tests' cache folder (above), beside the shared derivations; the
+    build itself is tested against fresh folders in test_codegen_python.py."""
+    from types import SimpleNamespace
+
+    import flatnr
+    from codegen_support import MODELS, load_module
+    from flatnr.artifacts.codegen import generate
+    from flatnr.control.laws import law_from_model
+    from flatnr.core.errors import FlatnrError
+
+    done = {}
+
+    def get(name):
+        if name not in done:
+            model = flatnr.load_model(MODELS / f"{name}.toml")
+            try:
+                law = law_from_model(model)
+            except (ValueError, FlatnrError) as exc:       # generate_all skips it too (index.json says why)
+                pytest.skip(f"{name}: its default law cannot be built: {str(exc)[:120]}")
+            root = tmp_path_factory.mktemp(f"gen-{name}")
+            generate(model, "c", str(root / "c"), law=law)
+            generate(model, "python", str(root / "python"), law=law)
+            done[name] = SimpleNamespace(model=model, law=law, root=root,
+                                         module=load_module(root / "python", name))
+        return done[name]
+    return get
+
+
+@pytest.fixture(scope="session")
+def c_build(generated, tmp_path_factory):
+    """name -> the C target compiled with the strict flags (no CasADi include path), once per session:
+    by its own Makefile (`make CC=gcc CFLAGS=<strict> all` in a copy of the tree), so the strict-compile,
+    symbol and linking tests and test_every_bundled_example_builds_with_make_and_runs share one build of
+    the same sources with the same flags (the quadrotor's 500 kB took about 20 s a build); with gcc
+    alone where make is missing."""
+    import shutil
+    import subprocess
+    import time
+    from types import SimpleNamespace
+
+    from codegen_support import GCC, MAKE, STRICT, run_gcc
+
+    done = {}
+
+    def get(name):
+        if name not in done:
+            g = generated(name)
+            out = tmp_path_factory.mktemp(f"build-{name}") / "c"
+            shutil.copytree(g.root / "c", out)
+            sources = (f"{name}_controller.c", f"{name}_casadi.c", f"{name}_plant_casadi.c", "main.c")
+            objects = {src: out / (src[:-2] + ".o") for src in sources}
+            start = time.perf_counter()
+            if MAKE is not None:
+                proc = subprocess.run([MAKE, f"CC={GCC}", f"CFLAGS={' '.join(STRICT)}", "all"], check=False, cwd=out,
+                                      capture_output=True, text=True, timeout=time_limit(120))
+                assert proc.returncode == 0, proc.stdout + proc.stderr
+                assert proc.stderr == "", proc.stderr
+                example = out / f"{name}_example"
+            else:
+                for src in sources:
+                    run_gcc([*STRICT, "-c", "-o", objects[src], out / src], out)
+                example = out / "example"
+                run_gcc([*STRICT, "-o", example, *objects.values(), "-lm"], out)
+            seconds = time.perf_counter() - start
+            assert all(o.is_file() for o in objects.values()) and example.is_file()
+            done[name] = SimpleNamespace(dir=out, objects=objects, example=example, seconds=seconds)
+        return done[name]
+    return get
