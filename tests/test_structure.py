@@ -1,8 +1,12 @@
 """The generic-rank flatness test."""
 from __future__ import annotations
 
+import pytest
+
 from flatnr import build_model, load_model
 from flatnr.flat.structure import analyse_structure
+
+from conftest import time_limit
 
 
 def test_orders_of_the_bundled_flat_models():
@@ -55,3 +59,20 @@ def test_exact_rank_agrees_with_the_numeric_one_on_a_clean_case():
     model = load_model("models/unicycle.toml")
     rows, cols, rank, recovered, dependent = exact_rank(model, model.flat_outputs, (2, 2))
     assert rank == rows == 6 and recovered.all() and dependent is None
+
+
+@pytest.mark.slow
+def test_exact_rank_refuses_flag_derivatives_beyond_its_size_bound():
+    """The dynamic bicycle's X grows to 28,146 operations at order 6 and 259,257 at order 7 (minutes of
+    sympy): beyond EXACT_OPS the test answers None (undecided) at once instead of expanding further."""
+    import time
+
+    from flatnr.flat.structure import EXACT_OPS, exact_rank
+
+    assert EXACT_OPS == 20_000
+    model = load_model("models/dynamic_bicycle.toml")
+    start = time.perf_counter()
+    assert exact_rank(model, model.flat_outputs, (6, 6)) is None       # X at order 6: over the bound
+    elapsed = time.perf_counter() - start
+    assert elapsed < time_limit(2), elapsed                          # 4 s idle; unbounded, order 7 is 45 s
+    assert exact_rank(model, model.flat_outputs, (2, 2)) is not None     # small derivatives: decided
