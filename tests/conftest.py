@@ -44,6 +44,7 @@ QUICK_LOOP_EXCLUDED = (
     "test_fuzz.py::test_the_driver_catches_a_broken_controller[no parameter check]",
     "test_fuzz.py::test_the_driver_catches_a_broken_controller[set_state takes NaN]",
     "test_fuzz.py::test_the_driver_catches_a_broken_controller[no clipping]",
+    "test_fuzz.py::test_the_driver_catches_a_broken_controller[parameters trusted once checked]",
     "test_flatsys.py::test_bicycle_lane_change_point_to_point",
     "test_codegen_layout.py::test_regeneration_in_another_process_is_byte_identical",      # a separate process
     "test_sweep.py::test_plot_is_replaced_but_a_foreign_png_is_not",
