@@ -27,6 +27,8 @@ import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from flatnr.core import cache
+
 #: environment variables that change what gcc compiles (they are part of the key)
 _COMPILER_ENV = ("CPATH", "C_INCLUDE_PATH", "GCC_EXEC_PREFIX", "COMPILER_PATH", "LIBRARY_PATH", "SOURCE_DATE_EPOCH")
 
@@ -43,10 +45,9 @@ class Built:
 
 
 def cache_root() -> pathlib.Path:
-    """``$FLATNR_CACHE_DIR/cbuild`` (tests/conftest.py points FLATNR_CACHE_DIR beside pytest's cache)."""
-    base = os.environ.get("FLATNR_CACHE_DIR") or str(pathlib.Path(__file__).resolve().parents[1] / ".pytest_cache"
-                                                       / "flatnr")
-    return pathlib.Path(base) / "cbuild"
+    """``cbuild/`` in flatnr's derivation cache folder (tests/conftest.py points FLATNR_CACHE_DIR beside
+    pytest's cache)."""
+    return cache.cache_dir() / "cbuild"
 
 
 @functools.lru_cache(maxsize=None)

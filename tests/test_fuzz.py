@@ -25,6 +25,8 @@ import sys
 import numpy as np
 import pytest
 
+from flatnr.artifacts.codegen_files import core_included
+
 if os.path.dirname(os.path.abspath(__file__)) not in sys.path:     # tests/hostile loads this file by its path
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import cbuild  # noqa: E402  (tests/cbuild.py: the shared, content-keyed C build cache)
@@ -89,7 +91,7 @@ def build_driver(name: str, src: str, tmp_path, flags=FLAGS, model_file: str | N
         flags = [*flags, "-DFUZZ_ALPHA_UNUSED"]
     files = {fn: pathlib.Path(src, fn) for fn in sorted(os.listdir(src)) if fn.endswith((".c", ".h"))}
     controller, core = f"{name}_controller.c", f"{name}_casadi.c"
-    included = f'#include "{core}"' in files[controller].read_text(encoding="utf-8")
+    included = core_included(src, name)
     points = points_header(name, tmp_path, src=src, model_file=model_file)
     files.update({"fuzz_controller.c": pathlib.Path(DRIVER), "fuzz_points.h": pathlib.Path(points)})
     exe = f"fuzz_{name}"

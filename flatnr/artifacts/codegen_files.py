@@ -26,7 +26,8 @@ from collections.abc import Iterable, Mapping
 from flatnr.core.errors import FlatnrError
 from flatnr.core.files import is_ours, write_tree
 
-__all__ = ["METADATA", "METADATA_SCHEMA", "TARGETS", "library_headers", "library_sources", "metadata", "metadata_json",
+__all__ = ["METADATA", "METADATA_SCHEMA", "TARGETS", "core_included", "library_headers", "library_sources", "metadata",
+           "metadata_json",
            "read_text", "stale_paths", "target_files", "tree_files", "write_all"]
 
 TARGETS = ("c", "python")
@@ -43,6 +44,14 @@ METADATA_SCHEMA = 3
 def library_sources(name: str) -> tuple[str, ...]:
     """The C sources of the controller library (what the Python binding compiles)."""
     return f"{name}_controller.c", f"{name}_casadi.c"
+
+
+def core_included(folder: str, name: str) -> bool:
+    """True when ``<name>_controller.c`` in ``folder`` includes its numeric core (flatnr's printer, the
+    core's functions static): the controller's unit is then the whole step, and the core's own unit,
+    which only exports the core to other callers, need not be compiled into an executable."""
+    with open(os.path.join(folder, f"{name}_controller.c"), encoding="utf-8") as handle:
+        return f'#include "{name}_casadi.c"' in handle.read()
 
 
 def library_headers(name: str) -> tuple[str, ...]:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flatnr.artifacts.codegen import generate
+from flatnr.artifacts.codegen_files import core_included
 from flatnr.core.errors import FlatnrError
 from flatnr.core.model import Model
 
@@ -67,9 +68,8 @@ def example_sources(folder: str, name: str) -> list[str]:
     numeric core's own unit only when the controller does not include it (flatnr's printer: it does,
     with its functions static, and that unit then only exports the core to other callers -- the
     Makefile's example links the library archive, from which the linker takes no object of it)."""
-    with open(os.path.join(folder, f"{name}_controller.c"), encoding="utf-8") as handle:
-        included = f'#include "{name}_casadi.c"' in handle.read()
-    return ["main.c", f"{name}_controller.c", *([] if included else [f"{name}_casadi.c"]), f"{name}_plant_casadi.c"]
+    core = [] if core_included(folder, name) else [f"{name}_casadi.c"]
+    return ["main.c", f"{name}_controller.c", *core, f"{name}_plant_casadi.c"]
 
 
 def _trace(folder: str, name: str, cc: list[str], cflags: Sequence[str]) -> tuple[np.ndarray, float]:
