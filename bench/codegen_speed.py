@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
 import os
 import re
 import shutil
@@ -93,12 +94,22 @@ def _compile(folder, sources, out, flags=()):
     subprocess.run(["gcc", *FLAGS, *flags, "-o", out, *sources, "-lm"], cwd=folder, check=True)
 
 
-def _best(folder, exes: dict, args=(), rounds=3) -> dict:
-    """Each executable run ``rounds`` times in turn; the smallest first number each printed."""
+#: the CPU the peer comparison runs its C harness and the JAX peer on (one of this process's)
+PEER_CPU = max(os.sched_getaffinity(0))
+
+
+def _one_cpu():
+    """A ``preexec_fn`` pinning the child (and every thread it starts) to ``PEER_CPU``."""
+    return os.sched_setaffinity(0, {PEER_CPU})
+
+
+def _best(folder, exes: dict, args=(), rounds=3, pin=False) -> dict:
+    """Each executable run ``rounds`` times in turn (``pin``: on one CPU); the smallest first number each printed."""
     best = {k: float("inf") for k in exes}
     for _ in range(rounds):
         for label, exe in exes.items():
-            out = subprocess.run([f"./{exe}", *args], cwd=folder, check=True, capture_output=True, text=True).stdout
+            out = subprocess.run([f"./{exe}", *args], cwd=folder, check=True, capture_output=True, text=True,
+                                 preexec_fn=_one_cpu if pin else None).stdout
             best[label] = min(best[label], float(out.split()[0]))
     return best
 
@@ -274,7 +285,7 @@ def peer(tmp) -> None:
     _write_points(folder, X, U, U, R, model.m)
     shutil.copy(os.path.join(HERE, "c", "generic_harness.c"), folder)
     _harness(folder, model.name, "bench_native", NATIVE)
-    c_us = _best(folder, {"native": "bench_native"}, args=("2",))["native"] / 1e3
+    c_us = _best(folder, {"native": "bench_native"}, args=("2",), pin=True)["native"] / 1e3
     generate(model, "python", folder, law=law)
     ctrl = _module(folder, model.name).Controller()
     flat_u, statuses = [], []
@@ -295,16 +306,27 @@ def peer(tmp) -> None:
         print(f"4. PX4 peer: flatnr C {c_us:.2f} us, Python {py_us:.2f} us; the JAX baseline skipped ({exc}; "
               "pip install 'flatnr[jax]')")
         return
-    jax_u = np.array([jax_peer.run(x, u, r) for x, u, r in zip(X, U, R)])
-    diff = float(np.max(np.abs(jax_u - np.array(flat_u))[ok]))      # status 5: flatnr clips, the peer does not
+    flat_u = np.array(flat_u)
+    diffs = {label: float(np.max(np.abs(np.array([fn(x, u, r) for x, u, r in zip(X, U, R)]) - flat_u)[ok]))
+             for label, fn in (("static", jax_peer.run), ("runtime", jax_peer.run_runtime))}  # status 5: clipped
     case = jax_peer.CASE
     issue = float(np.max(np.abs(jax_peer.run(*case[:3]) - case[3])))
-    jax_us = jax_peer.time_step(list(zip(X, U, R)))
-    print(f"4. PX4 peer (per-input convention): JAX {jax_us:.1f} us (jitted, one CPU), flatnr C {c_us:.2f} us -> "
-          f"{jax_us / c_us:.0f}x (bar >= 70x), flatnr Python {py_us:.2f} us -> {jax_us / py_us:.0f}x "
+    np.savez(os.path.join(folder, "peer_points.npz"), X=X, U=U, R=R)
+    out = subprocess.run([sys.executable, os.path.join(HERE, "jax_peer.py"), "--points", "peer_points.npz"],
+                         cwd=folder, check=True, capture_output=True, text=True,
+                         env={**os.environ, "FLATNR_PEER_CPU": str(PEER_CPU)}).stdout
+    times = json.loads(out.strip().splitlines()[-1])
+    (_, lean), (_, rt) = times["static"], times["runtime"]        # process CPU time, as the C harness's
+    print(f"4. PX4 peer (per-input convention), each on one CPU, CPU time of the fastest round over {n} "
+          f"points: JAX {lean:.1f} us with the horizon fixed at trace time, {rt:.1f} us with the horizon, "
+          "stage and mass as run-time arguments and the quaternion yaw error (the public package's structure); "
+          f"flatnr C {c_us:.2f} us -> "
+          f"{lean / c_us:.0f}x and {rt / c_us:.0f}x (bar >= 70x; the issue's 146 us -> {146 / c_us:.0f}x), "
+          f"flatnr Python {py_us:.2f} us ({ctrl.backend}) -> {lean / py_us:.0f}x and {rt / py_us:.0f}x "
           f"(C on the same sequence {c_seq:.2f} us: {py_us - c_seq:.2f} us more); "
-          f"max input difference flatnr - JAX {diff:.1e} over the {int(ok.sum())} of {n} points flatnr did not clip "
-          f"(status 5, saturated: {int(np.sum(np.array(statuses) == 5))}), JAX - issue {issue:.1e}")
+          f"max input difference flatnr - JAX {diffs['static']:.1e} and {diffs['runtime']:.1e} over the "
+          f"{int(ok.sum())} of {n} points flatnr did not clip (status 5, saturated: "
+          f"{int(np.sum(np.array(statuses) == 5))}), JAX - issue {issue:.1e}")
 
 
 def float32(tmp, quick: bool) -> None:
@@ -343,9 +365,13 @@ def float32(tmp, quick: bool) -> None:
     print("   float against double, closed-loop relative RMSE of outputs and inputs (example run): " + "; ".join(rows))
 
 
-def _nr_in_c(tmp, system: str, T: float, dt: float) -> tuple[float, float]:
-    """(NR step, shaping function) in C, microseconds: the generated step of the scenario's law
-    (alpha = 1/dt, horizon T) and CasADi's C of the compiled flat-shaped target, both -O2 -march=native."""
+def _nr_in_c(tmp, system: str, T: float, dt: float) -> tuple[float, float, float]:
+    """(NR step, shaping function, largest difference of the printed shaping from CasADi's value) in C,
+    microseconds: the generated step of the scenario's law (alpha = 1/dt, horizon T) and the flat-shaped
+    target printed as the controller's core is (:func:`flatnr.artifacts.codegen.function_unit`: shared
+    trigonometry), both -O2 -march=native.  The target alone (``target_function``): the Newton design
+    has no feedforward, so it never needs the rate."""
+    from flatnr.artifacts.codegen import function_unit
     from flatnr.control.shaping import newton_design
     from flatnr.studies.aerial import comparison_system
     from flatnr.studies.common import transform
@@ -358,25 +384,19 @@ def _nr_in_c(tmp, system: str, T: float, dt: float) -> tuple[float, float]:
     shutil.copy(os.path.join(HERE, "c", "generic_harness.c"), folder)
     _harness(folder, model.name, "bench_native", NATIVE)
     target, _ = newton_design(transform(model.name), path, T, dt)
-    fn = target.function
-    gen = ca.CodeGenerator("shaping.c", codegen_options())
-    gen.add(ca.Function("shaping", fn.sx_in(), fn.call(fn.sx_in())))
-    gen.generate(folder + os.sep)
-    outs = ", ".join(f"o{i}" for i in range(fn.n_out()))
-    with open(os.path.join(folder, "shaping_harness.c"), "w") as fh:
-        fh.write("#define _POSIX_C_SOURCE 199309L\n#include <stdio.h>\n#include <time.h>\n"
-                 "int shaping(const double** arg, double** res, long long int* iw, double* w, int mem);\n"
-                 "static double now(void) { struct timespec ts; clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts); "
-                 "return ts.tv_sec + 1e-9 * ts.tv_nsec; }\n"
-                 f"int main(void) {{ static long long iw[{max(1, fn.sz_iw())}]; static double w[{max(1, fn.sz_w())}]; "
-                 + "".join(f"double o{i}[{fn.numel_out(i)}]; " for i in range(fn.n_out())) +
-                 f"double t = 0.0, best = 1e9, sink = 0.0; const double* arg[1] = {{&t}}; double* res[{fn.n_out()}] = "
-                 f"{{{outs}}}; for (int r = 0; r < 300; ++r) {{ double t0 = now(); for (int i = 0; i < 256; ++i) "
-                 "{ t = 0.05 * i; shaping(arg, res, iw, w, 0); sink += o0[0]; } double e = now() - t0; "
-                 "if (e < best) best = e; } printf(\"%.6g %g\\n\", 1e9 * best / 256, sink * 0); return 0; }\n")
-    _compile(folder, ["shaping_harness.c", "shaping.c", "-Wno-unused-parameter"], "bench_shaping", NATIVE)
+    fn = target.target_function
+    unit = function_unit(fn, "shaping")
+    for ext, text in ((".c", unit.source), (".h", unit.header)):
+        with open(os.path.join(folder, "shaping_casadi" + ext), "w") as fh:
+            fh.write(text)
+    shutil.copy(os.path.join(HERE, "c", "shaping_harness.c"), folder)
+    _compile(folder, ["shaping_harness.c", "shaping_casadi.c"], "bench_shaping",
+             [*NATIVE, f"-DWIDTH={fn.numel_out(0)}"])
+    printed = subprocess.run(["./bench_shaping", "check"], cwd=folder, check=True, capture_output=True,
+                             text=True).stdout.split()
+    exact = np.array(fn.map(16)(0.05 * np.arange(16).reshape(1, -1)), float).T.ravel()
     t = _best(folder, {"step": "bench_native", "shaping": "bench_shaping"}, args=("1",))
-    return t["step"] / 1e3, t["shaping"] / 1e3
+    return t["step"] / 1e3, t["shaping"] / 1e3, float(np.max(np.abs(np.array(printed, float) - exact)))
 
 
 def nmpc(tmp, quick: bool) -> None:
@@ -385,13 +405,13 @@ def nmpc(tmp, quick: bool) -> None:
     rows = [r for r in result.rows if r["controller"] == "nr"]
     ff = {(r["system"], r["T"]): r for r in result.rows if r["controller"] == "nmpc_ff"}
     for r in rows:
-        step_c, shaping_c = _nr_in_c(tmp, r["system"], r["T"], r["dt"])
+        step_c, shaping_c, differs = _nr_in_c(tmp, r["system"], r["T"], r["dt"])
         mpc_us = ff[r["system"], r["T"]]["compute_us_median"]
         print(f"6. {r['system']} T = {r['T']:g} s: NR RMSE {r['rmse']:.2e}, {r['rmse_over_nmpc']:.3g}x NMPC's, "
               f"{r['rmse_over_nmpc_ff']:.3g}x NMPC-with-feedforward's (bar <= 1.2); NMPC-with-feedforward update "
               f"{mpc_us / 1e3:.2f} ms: {r['nmpc_ff_time_over_nr']:.0f}x NR's update from Python (step + shaping), "
-              f"{mpc_us / (step_c + shaping_c):.0f}x in C (step {step_c:.2f} us + shaping {shaping_c:.2f} us; "
-              "bar >= 1000x)")
+              f"{mpc_us / (step_c + shaping_c):.0f}x in C (step {step_c:.2f} us + shaping {shaping_c:.2f} us, "
+              f"the printed shaping within {differs:.1e} of CasADi's value; bar >= 1000x)")
     for text, holds in result.claims:
         print(f"   [{'holds' if holds else 'FAILS'}] {text}")
 

@@ -11,7 +11,7 @@ import pytest
 
 import flatnr
 from flatnr.artifacts.cemit import emit_unit, lane_macros, unsupported
-from flatnr.artifacts.codegen import core_unit
+from flatnr.artifacts.codegen import core_unit, function_unit
 from flatnr.control.laws import law_from_model
 
 import cbuild
@@ -104,6 +104,21 @@ def test_the_build_cache_is_keyed_by_content_and_keeps_the_diagnostics(tmp_path,
         paths = set(pool.map(lambda _: cbuild.build(argv, racing, "k.so").path, range(4)))
     assert len(paths) == 1 and ctypes.CDLL(paths.pop()).f(1) == 3
     assert not [p for p in (tmp_path / "cache" / "cbuild").iterdir() if p.name.startswith(".tmp-")]
+
+
+@needs_gcc
+def test_a_single_function_prints_with_shared_trigonometry_and_casadis_values():
+    t = ca.SX.sym("t")
+    a, b = 0.3 * t, 0.3 * t + 1
+    f = ca.Function("g", [t], [ca.vertcat(ca.sin(a) * ca.cos(b), ca.atan2(ca.sin(b), ca.cos(a)), ca.tan(a) + t)])
+    unit = function_unit(f, "t")
+    assert "t_sincos4" in unit.source                # the four sines and cosines share one call
+    lib = _build(unit.source, unit.header, [])
+    for x in (0.0, 0.7, -3.1, 250.0):
+        np.testing.assert_allclose(_call(lib, "t", f, [np.array([x])])[0], np.array(f(x), float).ravel(),
+                                   rtol=1e-15, atol=1e-15)
+    with pytest.raises(ValueError, match="erfinv"):
+        function_unit(ca.Function("h", [t], [ca.erfinv(t)]), "h")
 
 
 def test_unsupported_operations_are_named():

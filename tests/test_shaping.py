@@ -86,6 +86,16 @@ def test_target_rate_is_the_derivative_of_the_target(blimp):
     np.testing.assert_allclose(shaped.rate(t), (shaped.value(t + h) - shaped.value(t - h)) / (2 * h), atol=1e-8)
 
 
+def test_the_target_alone_is_the_full_functions_target_in_a_smaller_graph(blimp):
+    m, tr = blimp
+    shaped = shaped_reference(tr, blimp_circle([c.name for c in tr.channels]), 0.2, lead=0.025)
+    t = np.random.default_rng(3).uniform(0.0, 12.0, 40)
+    full = np.array(shaped.function.map(t.size)(t.reshape(1, -1))[0], float).T
+    np.testing.assert_array_equal(shaped.value(t), full)      # the same operations, so the same bits
+    assert shaped.target_function.n_out() == 1
+    assert shaped.target_function.n_instructions() < 0.8 * shaped.function.n_instructions()
+
+
 @pytest.mark.slow
 def test_quadrotor_hover_is_regular():
     """The body rates come from a 2x2 linear solve; solved by LU it divided by sin(phi), zero at hover,

@@ -79,8 +79,8 @@ from flatnr.core.parallel import process_map
 from flatnr.core.plant import plant_of
 from flatnr.core.version import __version__
 
-__all__ = ["REALS", "STATUS_MACROS", "TARGETS", "context", "core_unit", "example_point", "generate", "generate_all",
-           "inputs_digest", "render", "render_all", "render_tree"]
+__all__ = ["REALS", "STATUS_MACROS", "TARGETS", "context", "core_unit", "example_point", "function_unit", "generate",
+           "generate_all", "inputs_digest", "render", "render_all", "render_tree"]
 
 #: macro suffix of each status code in the generated header (``<NAME>_STATUS_OK`` ...)
 STATUS_MACROS = {0: "OK", 1: "NONFINITE_INPUT", 2: "SINGULAR_JACOBIAN", 3: "SINGULAR_FLAT", 4: "NONFINITE_RESULT",
@@ -259,6 +259,17 @@ def _work(functions: Sequence[ca.Function]) -> dict:
 @cache
 def _kernel_source(name: str) -> str:
     return _env().get_template("sincos4.c.j2").render(prefix=name, PREFIX=name.upper(), limit=SINCOS_LIMIT)
+
+
+def function_unit(fn: ca.Function, c_name: str, real: str = "double"):
+    """:class:`flatnr.artifacts.cemit.Unit` of one SX function printed as the controllers' core is
+    (shared trigonometry, ``<c_name>_direct``), in ``<c_name>_casadi.c``/``.h`` form: e.g. a shaped
+    target (:mod:`flatnr.control.shaping`) for the same target as the controller.  Raises
+    ``ValueError`` for a graph with an operation the printer has no C for."""
+    missing = unsupported([fn])
+    if missing is not None:
+        raise ValueError(f"{fn.name()}: {missing}")
+    return emit_unit(c_name, [(c_name, fn)], real, _kernel_source)
 
 
 @lru_cache(maxsize=16)

@@ -60,7 +60,10 @@ class ShapedReference:
     """The shaped target of a predictor NR law, and the desired state and input it comes from.
 
     ``function(t) -> (target, target_rate, x_star, u_star)`` with
-    ``target(t) = g(x*(t - T), u*(t - T + lead))``; ``value``/``rate`` give
+    ``target(t) = g(x*(t - T), u*(t - T + lead))``; ``target_function(t) -> target``
+    is the same target alone, all a law without feedforward consumes per update
+    (its graph drops the rate's AD: 1,977 of the quadrotor's 4,980 instructions
+    remain); ``value``/``rate`` give
     the target at arrays of times (so ``value(t_k + T)`` is what the law
     receives at ``t_k``), ``state``/``input`` the desired ``x*(t)`` and
     ``u*(t)``.
@@ -71,27 +74,29 @@ class ShapedReference:
     lead: float
     path: Path
     function: ca.Function
+    target_function: ca.Function
 
-    def _eval(self, t, index: int, width: int) -> np.ndarray:
+    def _eval(self, function: ca.Function, t, index: int, width: int) -> np.ndarray:
         times = np.atleast_1d(np.asarray(t, dtype=float)).ravel()
         if times.size == 0:
             return np.zeros((0, width))
-        out = self.function.map(times.size)(times.reshape(1, -1))[index]
+        out = function.map(times.size)(times.reshape(1, -1))
+        out = out[index] if function.n_out() > 1 else out
         return np.array(out, dtype=float).T.reshape(times.size, width)
 
     def value(self, t) -> np.ndarray:
-        return self._eval(t, 0, len(self.names))
+        return self._eval(self.target_function, t, 0, len(self.names))
 
     def rate(self, t) -> np.ndarray:
-        return self._eval(t, 1, len(self.names))
+        return self._eval(self.function, t, 1, len(self.names))
 
     def state(self, t) -> np.ndarray:
         """The desired state ``x*(t)``."""
-        return self._eval(t + self.horizon, 2, self.function.size1_out(2))
+        return self._eval(self.function, t + self.horizon, 2, self.function.size1_out(2))
 
     def input(self, t) -> np.ndarray:
         """The desired input ``u*(t)``."""
-        return self._eval(t + self.horizon - self.lead, 3, self.function.size1_out(3))
+        return self._eval(self.function, t + self.horizon - self.lead, 3, self.function.size1_out(3))
 
 
 def _flag_bindings(transform: FlatTransform, path: Path) -> dict:
@@ -147,7 +152,9 @@ def shaped_reference(transform: FlatTransform, path: Path, horizon: float, param
     rate = ca.jacobian(target, t)
     function = ca.Function("shaped_reference", [t], ca.cse([target, rate, x_at, u_at]),
                            ["t"], ["target", "target_rate", "x_star", "u_star"])
-    return ShapedReference(tuple(o.name for o in outputs), float(horizon), float(lead), path, function)
+    # an SX graph keeps only what its outputs reach, so this one drops the rate's AD
+    alone = ca.Function("shaped_target", [t], [function(t)[0]], ["t"], ["target"])
+    return ShapedReference(tuple(o.name for o in outputs), float(horizon), float(lead), path, function, alone)
 
 
 def newton_design(transform: FlatTransform, path: Path, horizon: float, dt: float, **options):

@@ -108,7 +108,8 @@ def quadrotor_icbf(quick: bool) -> ScenarioResult:
              "error nu1 (docs/theory.md, Predictor-based NR), which alpha cannot reduce)",
              f"{SHAPED_ICBF}: the same law and horizon with alpha = 1/dt (its Euler step is one Newton iteration "
              "per sample) and the target g(x*(t), u*(t + dt/2)) from the flat map along the path "
-             "(flatnr.control.shaping); compute time: generated controller plus the compiled shaping function"]
+             "(flatnr.control.shaping); compute time: generated controller plus the compiled shaped target (the "
+             "target alone: this law has no feedforward, so it never asks for the target's rate)"]
     return ScenarioResult("quadrotor-icbf", "quadrotor: I-CBF NR predictors versus cascaded PID", tuple(rows),
                           tuple(notes), tuple(claims), plots)
 
@@ -118,14 +119,15 @@ SHAPED_ICBF = "NR, RK4 predictor, flat-shaped target, Newton step + I-CBF"
 
 def _shaped_nr(m, law, ref: Path, T: float, dt: float, x0, u0, duration: float, every: int):
     """The predictor ``law`` on the flat-shaped target, one Newton step per sample (:func:`newton_design`):
-    the closed loop, alpha, and the per-update times of the generated step and of the compiled shaping
-    function (every ``every``-th sample replayed), each ``{"median_us", "max_us", "cpu_median_us"}``."""
+    the closed loop, alpha, and the per-update times of the generated step and of the compiled shaped
+    target (every ``every``-th sample replayed), each ``{"median_us", "max_us", "cpu_median_us"}``.  The
+    target alone is timed (``target_function``): a law without feedforward never asks for its rate."""
     target, alpha = newton_design(transform(m.name), ref, T, dt)
     loop = run(m, ShapedController(LawController(law, alpha=alpha, horizon=T, dt=dt), target), x0, u0,
                ref.value, ref.rate, duration, dt)
     ahead = loop.t[:-1:every] + T
     step = step_timing(m, None, loop.x[:-1:every], target.value(ahead), law=law, alpha=alpha, horizon=T, dt=dt)
-    return loop, alpha, step, compiled_timing(target.function, ahead)
+    return loop, alpha, step, compiled_timing(target.target_function, ahead)
 
 
 def _shaped_icbf_row(m, law, ref, kind, x0, u0, duration):
@@ -264,7 +266,7 @@ def nmpc_comparison(quick: bool) -> ScenarioResult:
              f"1000x faster ({', '.join(slow) or 'nowhere'}): there NMPC's problem is small (the blimp's 4 states) "
              "and NR's update is timed from Python, dominated by the calls (the generated step through its "
              "extension, the shaping function through CasADi's buffer interface); bench/codegen_speed.py times "
-             "both in C",
+             "both in C (the target printed as the controller's core is, with shared trigonometry)",
              "NR: the predictor law (RK4 over T, 8 steps) with alpha = 1/dt, so that its Euler step "
              "u_k+1 = u_k + dt u' is one Newton iteration per sample on g(x_k, u) = target, and the flat-shaped "
              "target g(x*(t), u*(t + dt/2)) in place of r(t + T) (flatnr.control.shaping: x*, u* from the flat map along "
@@ -278,7 +280,8 @@ def nmpc_comparison(quick: bool) -> ScenarioResult:
              "the cost also tracks x*(t) and u*(t) from the flat map along the path "
              "(flatnr.control.shaping.shaped_reference, lead 0) and weighs the last node's state error by P",
              "compute: NR's step is the generated controller (C through its CPython extension) replaying the loop's states and "
-             "targets, plus the shaping function compiled by the system C compiler (trajectory generation, which "
+             "targets, plus the shaped target alone (what a law without feedforward consumes; its rate is not "
+             "evaluated) compiled by the system C compiler (trajectory generation, which "
              "could be tabulated offline: counted anyway); NMPC and FBL: the Python update, reference evaluation "
              "excluded",
              "blimp: models/blimp.toml (GT-MAB-like 4-DOF model, see its description for the source)"]
