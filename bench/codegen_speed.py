@@ -367,15 +367,17 @@ def float32(tmp, quick: bool) -> None:
 
 def _nr_in_c(tmp, system: str, T: float, dt: float) -> tuple[float, float, float]:
     """(NR step, shaping function, largest difference of the printed shaping from CasADi's value) in C,
-    microseconds: the generated step of the scenario's law (alpha = 1/dt, horizon T) and the flat-shaped
+    microseconds: the generated step of the scenario's law (alpha = 1/dt, horizon T, RK4 on NMPC's grid:
+    T/dt steps) and the flat-shaped
     target printed as the controller's core is (:func:`flatnr.artifacts.codegen.function_unit`: shared
     trigonometry), both -O2 -march=native.  The target alone (``target_function``): the Newton design
     has no feedforward, so it never needs the rate."""
     from flatnr.artifacts.codegen import function_unit
     from flatnr.control.shaping import newton_design
-    from flatnr.studies.aerial import comparison_system
+    from flatnr.studies.aerial import comparison_model, comparison_system
     from flatnr.studies.common import transform
-    model, _, _, path = comparison_system(system)
+    bundled, _, _, path = comparison_system(system)
+    model = comparison_model(bundled, T, dt)            # the predictor on NMPC's grid, as the study's
     law = law_from_model(model, "predictor", icbf=False)
     folder = os.path.join(tmp, f"nmpc-{system}-{T:g}")
     generate(model, "c", folder, law=law, alpha=1.0 / dt, horizon=T, dt=dt)
@@ -383,7 +385,7 @@ def _nr_in_c(tmp, system: str, T: float, dt: float) -> tuple[float, float, float
     _write_points(folder, X, U, Z, R, model.m)
     shutil.copy(os.path.join(HERE, "c", "generic_harness.c"), folder)
     _harness(folder, model.name, "bench_native", NATIVE)
-    target, _ = newton_design(transform(model.name), path, T, dt)
+    target, _ = newton_design(transform(model.name), path, T, dt, steps=model.controller.predictor.steps)
     fn = target.target_function
     unit = function_unit(fn, "shaping")
     for ext, text in ((".c", unit.source), (".h", unit.header)):
@@ -407,7 +409,8 @@ def nmpc(tmp, quick: bool) -> None:
     for r in rows:
         step_c, shaping_c, differs = _nr_in_c(tmp, r["system"], r["T"], r["dt"])
         mpc_us = ff[r["system"], r["T"]]["compute_us_median"]
-        print(f"6. {r['system']} T = {r['T']:g} s: NR RMSE {r['rmse']:.2e}, {r['rmse_over_nmpc']:.3g}x NMPC's, "
+        print(f"6. {r['system']} T = {r['T']:g} s (RK4 x {round(r['T'] / r['dt'])} in NR's predictor and NMPC's "
+              f"shooting): NR RMSE {r['rmse']:.2e}, {r['rmse_over_nmpc']:.3g}x NMPC's, "
               f"{r['rmse_over_nmpc_ff']:.3g}x NMPC-with-feedforward's (bar <= 1.2); NMPC-with-feedforward update "
               f"{mpc_us / 1e3:.2f} ms: {r['nmpc_ff_time_over_nr']:.0f}x NR's update from Python (step + shaping), "
               f"{mpc_us / (step_c + shaping_c):.0f}x in C (step {step_c:.2f} us + shaping {shaping_c:.2f} us, "

@@ -134,6 +134,31 @@ def test_shaping_removes_the_prediction_error_and_the_midpoint_lead_helps(blimp)
     assert midpoint < 0.5 * left < raw
 
 
+def test_the_nmpc_grid_predicts_and_tracks_as_the_model_files_predictor(blimp):
+    """NMPC's grid (4 RK4 steps over T = 0.2 s, flatnr.studies.aerial.comparison_model) against the
+    model file's 8: the shaped targets agree to 1e-11 (one step would not) and the loops' RMSE to 1e-9."""
+    from flatnr.studies.aerial import comparison_model
+    m, tr = blimp
+    p = blimp_circle([c.name for c in tr.channels])
+    T, dt = 0.2, 0.05
+    x0 = np.zeros(m.n)
+    x0[2] = 1.0
+    u0 = np.array([0.0, 0.0, 0.005, 0.0])
+    coarse = comparison_model(m, T, dt)
+    assert coarse.controller.predictor.steps == 4 and m.controller.predictor.steps == 8
+    times = np.linspace(1.0, 10.0, 50)
+    runs, targets = [], []
+    for model in (m, coarse):
+        s = shaped_reference(tr, p, T, lead=dt / 2, steps=model.controller.predictor.steps)
+        law = law_from_model(model, "predictor", icbf=False)
+        runs.append(rmse(run(model, ShapedController(LawController(law, alpha=1 / dt, horizon=T, dt=dt), s),
+                             x0, u0, p.value, p.rate, 10.0, dt)))
+        targets.append(s.value(times))
+    one_step = shaped_reference(tr, p, T, lead=dt / 2, steps=1).value(times)
+    assert np.abs(targets[0] - targets[1]).max() < 1e-11 < np.abs(targets[0] - one_step).max()
+    assert abs(runs[0] - runs[1]) <= 1e-9 * runs[0]
+
+
 def test_bad_requests_are_refused(blimp):
     m, tr = blimp
     names = [c.name for c in tr.channels]

@@ -4,6 +4,8 @@ miniature blimp (Morales-Cuadrado et al. 2025) -- NMPC both on the reference alo
 the flat feedforward the shaped NR law uses (desired state and input, terminal cost)."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import casadi as ca
 import numpy as np
 
@@ -122,7 +124,8 @@ def _shaped_nr(m, law, ref: Path, T: float, dt: float, x0, u0, duration: float, 
     the closed loop, alpha, and the per-update times of the generated step and of the compiled shaped
     target (every ``every``-th sample replayed), each ``{"median_us", "max_us", "cpu_median_us"}``.  The
     target alone is timed (``target_function``): a law without feedforward never asks for its rate."""
-    target, alpha = newton_design(transform(m.name), ref, T, dt)
+    cfg = m.controller.predictor            # the law's predictor, also when m is not the bundled model's
+    target, alpha = newton_design(transform(m.name), ref, T, dt, method=cfg.method, steps=cfg.steps)
     loop = run(m, ShapedController(LawController(law, alpha=alpha, horizon=T, dt=dt), target), x0, u0,
                ref.value, ref.rate, duration, dt)
     ahead = loop.t[:-1:every] + T
@@ -160,6 +163,17 @@ def comparison_system(name: str):
     return _system(name)
 
 
+def comparison_model(m, T: float, dt: float):
+    """``m`` with the NR predictor on NMPC's grid: RK4, one step per sample over the horizon ``T``
+    (NMPC's shooting intervals, one RK4 step each), so that both integrate the same model the same way.
+    At these horizons that is as accurate as the model files' 8 steps: the blimp's shaped targets agree
+    to 1e-12, and the shaped loops' RMSE changed by under 3e-11 relative in every configuration
+    (tests/test_shaping.py)."""
+    steps = max(1, round(T / dt))
+    predictor = replace(m.controller.predictor, method="rk4", steps=steps)
+    return replace(m, controller=replace(m.controller, predictor=predictor))
+
+
 def _system(name: str):
     """Model, start (state, input) and path of one nmpc-comparison system."""
     m = model(name)
@@ -176,11 +190,16 @@ def _nr_rows(system: str, T: float, alpha_raw: float, dt: float, duration: float
     one configuration."""
     m, x0, u0, ref = _system(system)
     value, rate = ref.value, ref.rate
-    nr, alpha, step, shaping = _shaped_nr(m, law_from_model(m, "predictor", icbf=False), ref, T, dt, x0, u0,
+    grid = comparison_model(m, T, dt)
+    nr, alpha, step, shaping = _shaped_nr(grid, law_from_model(grid, "predictor", icbf=False), ref, T, dt, x0, u0,
                                           duration, 5)
-    raw = run(m, LawController(law_from_model(m, "predictor_ff", icbf=False), alpha=alpha_raw, horizon=T, dt=dt),
-              x0, u0, value, rate, duration, dt)
-    mpc = run(m, NMPCController(m, T, dt), x0, u0, value, rate, duration, dt)
+    raw = run(m, LawController(law_from_model(grid, "predictor_ff", icbf=False), alpha=alpha_raw, horizon=T,
+                               dt=dt), x0, u0, value, rate, duration, dt)
+    nmpc = NMPCController(m, T, dt)
+    if nmpc.N != grid.controller.predictor.steps:       # one RK4 step per shooting interval (its default)
+        raise AssertionError(f"NMPC's grid has {nmpc.N} intervals, NR's predictor "
+                             f"{grid.controller.predictor.steps} RK4 steps")
+    mpc = run(m, nmpc, x0, u0, value, rate, duration, dt)
     # the same flat feedforward NR gets: x*(t), u*(t) along the path, tracked over the horizon, terminal cost
     feedforward = shaped_reference(transform(m.name), ref, T)
     mpc_ff = run(m, NMPCController(m, T, dt, feedforward=feedforward, Qx=NMPC_FF["Qx"], P=NMPC_FF["P"],
@@ -267,7 +286,7 @@ def nmpc_comparison(quick: bool) -> ScenarioResult:
              "and NR's update is timed from Python, dominated by the calls (the generated step through its "
              "extension, the shaping function through CasADi's buffer interface); bench/codegen_speed.py times "
              "both in C (the target printed as the controller's core is, with shared trigonometry)",
-             "NR: the predictor law (RK4 over T, 8 steps) with alpha = 1/dt, so that its Euler step "
+             "NR: the predictor law (RK4 on NMPC's grid: T/dt steps over T) with alpha = 1/dt, so that its Euler step "
              "u_k+1 = u_k + dt u' is one Newton iteration per sample on g(x_k, u) = target, and the flat-shaped "
              "target g(x*(t), u*(t + dt/2)) in place of r(t + T) (flatnr.control.shaping: x*, u* from the flat map along "
              "the path: the desired trajectory is then a fixed point of the sampled loop up to the hold's error, "
