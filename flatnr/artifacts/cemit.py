@@ -492,7 +492,7 @@ def _isa_copy(prefix: str, c_name: str, kernel: StepKernel, real: str, source_of
 
 
 def emit_unit(prefix: str, entries: Sequence[tuple[str, ca.Function | StepKernel]], real: str = "double",
-              kernel_source: str | Callable[[str], str] = "") -> Unit:
+              kernel_source: str | Callable[[str], str] = "", comment: str | None = None) -> Unit:
     """C of ``entries`` (C name, function or kernel) with CasADi's calling convention
     ``int name(const real** arg, real** res, long long int* iw, real* w, int mem)``, each also as
     ``int name_direct(const real* a0, ..., real* r0, ...)`` (no argument arrays).
@@ -500,7 +500,8 @@ def emit_unit(prefix: str, entries: Sequence[tuple[str, ca.Function | StepKernel
     ``kernel_source`` is the C of ``<prefix>_sincos4`` (the ``sincos4.c.j2`` template),
     included when a batch uses it; given as a function of the prefix, a double kernel of 4 or more
     lanes is also printed for run-time dispatch to AVX (:func:`_isa_copy`).  Work sizes: the largest argument and result counts;
-    ``iw`` and ``w`` are not used (1).
+    ``iw`` and ``w`` are not used (1).  ``comment``: the C comment opening the source (default:
+    how ``<prefix>_controller.c`` includes it).
     """
     if real not in REALS:
         raise ValueError(f"real must be one of {', '.join(REALS)}, not {real!r}")
@@ -540,9 +541,10 @@ def emit_unit(prefix: str, entries: Sequence[tuple[str, ca.Function | StepKernel
     if copies:
         helpers += _dispatch_condition(P) + "".join(copies)
     includes = "#include <math.h>\n" + ("#include <string.h>\n" if "memcpy" in helpers else "")
-    unity = (f"/* {prefix}_controller.c includes this file (defining {P}_CORE_INCLUDED and {P}_CORE_API static), so\n"
-             f" * that the step inlines into the wrapper; compiled on its own it exports both calling conventions. */\n"
-             f"#ifndef {P}_CORE_API\n#define {P}_CORE_API\n#include \"{prefix}_casadi.h\"\n#endif\n\n")
+    comment = comment or (f"/* {prefix}_controller.c includes this file (defining {P}_CORE_INCLUDED and {P}_CORE_API "
+                          f"static), so\n * that the step inlines into the wrapper; compiled on its own it exports both "
+                          f"calling conventions. */\n")
+    unity = (comment + f"#ifndef {P}_CORE_API\n#define {P}_CORE_API\n#include \"{prefix}_casadi.h\"\n#endif\n\n")
     source = (includes + "\n" + unity + helpers + "\n" + "\n".join(d for d, _ in functions) +
               f"#if !defined({P}_CORE_INCLUDED)\n" + "\n".join(c for _, c in functions) + "#endif\n")
     guard = f"{prefix.upper()}_CASADI_H"

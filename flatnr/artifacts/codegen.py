@@ -269,7 +269,10 @@ def function_unit(fn: ca.Function, c_name: str, real: str = "double"):
     missing = unsupported([fn])
     if missing is not None:
         raise ValueError(f"{fn.name()}: {missing}")
-    return emit_unit(c_name, [(c_name, fn)], real, _kernel_source)
+    P = c_name.upper()
+    comment = (f"/* {fn.name()}: compiled on its own this file exports both calling conventions; a file that\n"
+               f" * includes it to inline the function defines {P}_CORE_INCLUDED and {P}_CORE_API static first. */\n")
+    return emit_unit(c_name, [(c_name, fn)], real, _kernel_source, comment=comment)
 
 
 @lru_cache(maxsize=16)
