@@ -58,7 +58,7 @@ import numpy as np
 
 from flatnr.core.plant import input_bounds, parameter_vector, plant_of
 
-__all__ = ["IPOPT_OPTIONS", "MAX_INTERVALS", "NMPCController"]
+__all__ = ["IPOPT_OPTIONS", "MAX_INTERVALS", "NMPCController", "shooting_intervals"]
 
 MAX_INTERVALS = 20
 #: IPOPT options of every solve (silent; the solver's defaults otherwise, tolerance 1e-6)
@@ -69,7 +69,10 @@ WARM_OPTIONS = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-8,
                 "ipopt.warm_start_slack_bound_push": 1e-6}
 
 
-def _grid(horizon: float, dt: float, steps: int | None) -> int:
+def shooting_intervals(horizon: float, dt: float, steps: int | None = None) -> int:
+    """The number of shooting intervals ``N`` of :class:`NMPCController`: ``steps`` when given, else one
+    per sample over the horizon, or the largest divisor of that count that keeps ``N`` at most
+    :data:`MAX_INTERVALS`."""
     if steps is not None:
         if not (isinstance(steps, int) and steps >= 1):
             raise ValueError(f"steps must be a positive integer, not {steps!r}")
@@ -103,7 +106,7 @@ class NMPCController:
     dt : float
         Sample time: one solve per ``dt`` [s]; also the warm-start shift.
     steps : int, optional
-        Number of shooting intervals ``N`` (default: see :func:`_grid`).
+        Number of shooting intervals ``N`` (default: see :func:`shooting_intervals`).
     Q : float or array, optional
         Output weights (one per tracked output), default 1.
     R : float or array, optional
@@ -144,7 +147,7 @@ class NMPCController:
         self.output_names = tuple(o.name for o in outs)
         self.horizon = float(horizon_T)
         self.dt = float(dt)
-        self.N = N = _grid(self.horizon, self.dt, steps)
+        self.N = N = shooting_intervals(self.horizon, self.dt, steps)
         self.h = self.horizon / N
         if not (isinstance(rk4_steps, int) and rk4_steps >= 1):
             raise ValueError(f"rk4_steps must be a positive integer, not {rk4_steps!r}")

@@ -80,8 +80,7 @@ class ShapedReference:
         times = np.atleast_1d(np.asarray(t, dtype=float)).ravel()
         if times.size == 0:
             return np.zeros((0, width))
-        out = function.map(times.size)(times.reshape(1, -1))
-        out = out[index] if function.n_out() > 1 else out
+        out = function.map(times.size).call([times.reshape(1, -1)])[index]
         return np.array(out, dtype=float).T.reshape(times.size, width)
 
     def value(self, t) -> np.ndarray:

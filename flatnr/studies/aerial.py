@@ -12,7 +12,7 @@ import numpy as np
 from flatnr.control.baselines import CascadedPID, FeedbackLinearisation
 from flatnr.sim.closed_loop import LawController, compute_us_max, compute_us_median, cpu_us_median, rmse, run
 from flatnr.control.laws import law_from_model, linearised_law, with_icbf
-from flatnr.control.nmpc import NMPCController
+from flatnr.control.nmpc import NMPCController, shooting_intervals
 from flatnr.artifacts.plots import curves_png
 from flatnr.reference.paths import Path, path, ramp_path_time
 from flatnr.control.shaping import ShapedController, newton_design, shaped_reference
@@ -164,13 +164,13 @@ def comparison_system(name: str):
 
 
 def comparison_model(m, T: float, dt: float):
-    """``m`` with the NR predictor on NMPC's grid: RK4, one step per sample over the horizon ``T``
-    (NMPC's shooting intervals, one RK4 step each), so that both integrate the same model the same way.
+    """``m`` with the NR predictor on NMPC's grid: RK4, one step per shooting interval of
+    :class:`NMPCController` (its default: one RK4 step per interval, one interval per sample over the
+    horizon ``T``), so that both integrate the same model the same way.
     At these horizons that is as accurate as the model files' 8 steps: the blimp's shaped targets agree
     to 1e-12, and the shaped loops' RMSE changed by under 3e-11 relative in every configuration
     (tests/test_shaping.py)."""
-    steps = max(1, round(T / dt))
-    predictor = replace(m.controller.predictor, method="rk4", steps=steps)
+    predictor = replace(m.controller.predictor, method="rk4", steps=shooting_intervals(T, dt))
     return replace(m, controller=replace(m.controller, predictor=predictor))
 
 
@@ -195,11 +195,7 @@ def _nr_rows(system: str, T: float, alpha_raw: float, dt: float, duration: float
                                           duration, 5)
     raw = run(m, LawController(law_from_model(grid, "predictor_ff", icbf=False), alpha=alpha_raw, horizon=T,
                                dt=dt), x0, u0, value, rate, duration, dt)
-    nmpc = NMPCController(m, T, dt)
-    if nmpc.N != grid.controller.predictor.steps:       # one RK4 step per shooting interval (its default)
-        raise AssertionError(f"NMPC's grid has {nmpc.N} intervals, NR's predictor "
-                             f"{grid.controller.predictor.steps} RK4 steps")
-    mpc = run(m, nmpc, x0, u0, value, rate, duration, dt)
+    mpc = run(m, NMPCController(m, T, dt), x0, u0, value, rate, duration, dt)
     # the same flat feedforward NR gets: x*(t), u*(t) along the path, tracked over the horizon, terminal cost
     feedforward = shaped_reference(transform(m.name), ref, T)
     mpc_ff = run(m, NMPCController(m, T, dt, feedforward=feedforward, Qx=NMPC_FF["Qx"], P=NMPC_FF["P"],
