@@ -368,14 +368,11 @@ def float32(tmp, quick: bool) -> None:
 def _nr_in_c(tmp, system: str, T: float, dt: float) -> tuple[float, float, float]:
     """(NR step, shaping function, largest difference of the printed shaping from CasADi's value) in C,
     microseconds: the generated step of the scenario's law (alpha = 1/dt, horizon T, RK4 on NMPC's grid:
-    T/dt steps) and the flat-shaped
-    target printed as the controller's core is (:func:`flatnr.artifacts.codegen.function_unit`: shared
+    T/dt steps) and the flat-shaped target printed as the controller's core is (:func:`flatnr.artifacts.codegen.function_unit`: shared
     trigonometry), both -O2 -march=native.  The target alone (``target_function``): the Newton design
     has no feedforward, so it never needs the rate."""
     from flatnr.artifacts.codegen import function_unit
-    from flatnr.control.shaping import newton_design
-    from flatnr.studies.aerial import comparison_model, comparison_system
-    from flatnr.studies.common import transform
+    from flatnr.studies.aerial import comparison_design, comparison_model, comparison_system
     bundled, _, _, path = comparison_system(system)
     model = comparison_model(bundled, T, dt)            # the predictor on NMPC's grid, as the study's
     law = law_from_model(model, "predictor", icbf=False)
@@ -385,7 +382,7 @@ def _nr_in_c(tmp, system: str, T: float, dt: float) -> tuple[float, float, float
     _write_points(folder, X, U, Z, R, model.m)
     shutil.copy(os.path.join(HERE, "c", "generic_harness.c"), folder)
     _harness(folder, model.name, "bench_native", NATIVE)
-    target, _ = newton_design(transform(model.name), path, T, dt, steps=model.controller.predictor.steps)
+    target, _ = comparison_design(model, path, T, dt)
     fn = target.target_function
     unit = function_unit(fn, "shaping")
     for ext, text in ((".c", unit.source), (".h", unit.header)):
@@ -396,7 +393,7 @@ def _nr_in_c(tmp, system: str, T: float, dt: float) -> tuple[float, float, float
              [*NATIVE, f"-DWIDTH={fn.numel_out(0)}"])
     printed = subprocess.run(["./bench_shaping", "check"], cwd=folder, check=True, capture_output=True,
                              text=True).stdout.split()
-    exact = np.array(fn.map(16)(0.05 * np.arange(16).reshape(1, -1)), float).T.ravel()
+    exact = target.value(0.05 * np.arange(16)).ravel()              # time by time, as printed
     t = _best(folder, {"step": "bench_native", "shaping": "bench_shaping"}, args=("1",))
     return t["step"] / 1e3, t["shaping"] / 1e3, float(np.max(np.abs(np.array(printed, float) - exact)))
 

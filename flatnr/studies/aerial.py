@@ -124,8 +124,7 @@ def _shaped_nr(m, law, ref: Path, T: float, dt: float, x0, u0, duration: float, 
     the closed loop, alpha, and the per-update times of the generated step and of the compiled shaped
     target (every ``every``-th sample replayed), each ``{"median_us", "max_us", "cpu_median_us"}``.  The
     target alone is timed (``target_function``): a law without feedforward never asks for its rate."""
-    cfg = m.controller.predictor            # the law's predictor, also when m is not the bundled model's
-    target, alpha = newton_design(transform(m.name), ref, T, dt, method=cfg.method, steps=cfg.steps)
+    target, alpha = comparison_design(m, ref, T, dt)
     loop = run(m, ShapedController(LawController(law, alpha=alpha, horizon=T, dt=dt), target), x0, u0,
                ref.value, ref.rate, duration, dt)
     ahead = loop.t[:-1:every] + T
@@ -172,6 +171,13 @@ def comparison_model(m, T: float, dt: float):
     (tests/test_shaping.py)."""
     predictor = replace(m.controller.predictor, method="rk4", steps=shooting_intervals(T, dt))
     return replace(m, controller=replace(m.controller, predictor=predictor))
+
+
+def comparison_design(m, ref: Path, T: float, dt: float):
+    """:func:`newton_design` ``(target, alpha)`` for the predictor law of ``m`` -- with ``m``'s predictor,
+    also where ``m`` is a :func:`comparison_model` and not the bundled model its flat map comes from."""
+    cfg = m.controller.predictor
+    return newton_design(transform(m.name), ref, T, dt, method=cfg.method, steps=cfg.steps)
 
 
 def _system(name: str):
